@@ -1,0 +1,3 @@
+from demograsp.cli import main
+
+raise SystemExit(main())
