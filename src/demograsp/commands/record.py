@@ -1,0 +1,60 @@
+"""`demograsp record`: capture two cameras (+ a microphone) into a recording folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help="record two cameras and a microphone into a recording",
+                       description="Capture a stereo recording from two cameras (OpenCV indices) "
+                       "or two video files/image folders (replay), with audio from a microphone "
+                       "(sounddevice) or a WAV file (replay).")
+    p.add_argument("out", type=Path, help="recording folder to write")
+    p.add_argument("--left", required=True, help="left camera index, video file or image folder")
+    p.add_argument("--right", required=True, help="right camera index, video file or folder")
+    p.add_argument("--calibration", type=Path, required=True,
+                   help="calibration.yaml of this camera pair (demograsp calibrate)")
+    p.add_argument("--robot-T-left", type=Path, default=None,
+                   help="JSON file with the 4x4 robot_T_left (default: identity)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--mic", default=None, help="microphone device (sounddevice name or index)")
+    g.add_argument("--mic-replay", type=Path, default=None,
+                   help="replay this WAV file as the microphone (testing without hardware)")
+    p.add_argument("--fps", type=float, default=25.0)
+    p.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    p.add_argument("--frames", type=int, default=None, help="stop after this many pairs")
+    p.add_argument("--png", action="store_true", help="write PNG folders instead of MP4")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from demograsp.errors import DemograspError
+    from demograsp.geometry.camera import StereoCamera
+    from demograsp.io import read_wav
+    from demograsp.live import ReplayMicrophone, SoundDeviceMicrophone, record
+    from demograsp.recording import open_stereo
+
+    camera = StereoCamera.load(args.calibration)
+    robot_T_left = None
+    if args.robot_T_left is not None:
+        try:
+            robot_T_left = np.asarray(json.loads(args.robot_T_left.read_text()), float)
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DemograspError(f"cannot read a 4x4 matrix ({exc})", args.robot_T_left) from None
+        if robot_T_left.shape != (4, 4):
+            raise DemograspError("robot_T_left must be a 4x4 nested list", args.robot_T_left)
+    stereo = open_stereo(args.left, args.right, fps=args.fps)
+    mic = None
+    if args.mic_replay is not None:
+        mic = ReplayMicrophone(*read_wav(args.mic_replay, target_sr=16000))
+    elif args.mic is not None:
+        mic = SoundDeviceMicrophone(int(args.mic) if str(args.mic).isdigit() else args.mic)
+    out = record(args.out, stereo, camera, robot_T_left, mic, max_frames=args.frames,
+                 seconds=args.seconds, video="png" if args.png else "mp4")
+    print(f"wrote {out}")
+    return 0
