@@ -1,0 +1,116 @@
+"""`demograsp show-skill SKILL.json --out fig.png`: the paper's Figs. 6-9 for one skill.
+
+Fig. 6: the SOM's nodes before and after training, projected on the ground (x-y) plane (the
+SOM is re-trained from the demonstration points stored in the skill with the stored
+parameters — training is seeded, so it is the same map). Figs. 7-9: the demonstrations with the
+learned trajectory overlaid, in 3D and in the three projections.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from demograsp.errors import DemograspError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "show-skill", help="plot a skill: SOM before/after (Fig. 6), demos + trajectory "
+                           "(Figs. 7-9)",
+        description="Draw a learned skill: the 3D SOM before and after training projected on "
+                    "the ground plane, and the demonstrations with the learned trajectory in "
+                    "3D and in the x-y, x-z and y-z projections. The SOM panels need the "
+                    "demonstration points stored in the skill (learn without --no-demos).")
+    p.add_argument("skill", metavar="SKILL.json")
+    p.add_argument("--out", required=True, help="PNG (or PDF/SVG) file to write")
+    p.add_argument("--dpi", type=int, default=110)
+    p.set_defaults(func=run)
+
+
+def draw_skill(skill, out: str, dpi: int = 110) -> dict:
+    """Render the figure to `out`; returns what was drawn (for callers and tests)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from demograsp.io import atomic_path
+    from demograsp.learning.gridworld import state_quality
+    from demograsp.learning.som import GridSOM3D
+
+    demos = skill.demonstrations or []
+    traj = skill.trajectory
+    som = None
+    if demos:
+        lp = skill.learning or {}
+        som = GridSOM3D(lp.get("grid", 18), seed=lp.get("seed", 0),
+                        **(lp.get("som_params") or {})).fit(np.concatenate(demos))
+    fig = plt.figure(figsize=(15, 9.5))
+    title = (f"{skill.object} — {skill.grasp_type} grasp, {len(demos)} demonstrations, "
+             f"{skill.stats.get('states', '?')} states, "
+             f"{skill.stats.get('iterations', '?')} Q iterations")
+    fig.suptitle(title)
+
+    def som_panel(ax, nodes, label, color):
+        ax.scatter(nodes[:, 0], nodes[:, 1], s=1.5, c=color, cmap="viridis", vmin=0, vmax=1,
+                   linewidths=0)
+        ax.set_title(label)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+
+    if som is not None:
+        q = state_quality(som)
+        som_panel(fig.add_subplot(2, 3, 1), som.initial_nodes_,
+                  "Fig. 6a: initial SOM (ground plane)", np.zeros(len(q)))
+        som_panel(fig.add_subplot(2, 3, 2), som.nodes_,
+                  "Fig. 6b: trained SOM (colour = state quality)", q)
+    else:
+        for k in (1, 2):
+            ax = fig.add_subplot(2, 3, k)
+            ax.text(0.5, 0.5, "no demonstrations stored in the skill", ha="center")
+            ax.set_axis_off()
+
+    ax3 = fig.add_subplot(2, 3, 3, projection="3d")
+    for d in demos:
+        ax3.plot(d[:, 0], d[:, 1], d[:, 2], color="0.6", lw=0.7)
+    ax3.plot(traj[:, 0], traj[:, 1], traj[:, 2], color="crimson", lw=2.5, label="learned")
+    ax3.scatter(*traj[-1], color="k", s=20, label="grasp point")
+    ax3.set_xlabel("x")
+    ax3.set_ylabel("y")
+    ax3.set_zlabel("z")
+    ax3.set_title("demonstrations (grey) and learned trajectory")
+    ax3.legend(loc="upper left", fontsize=8)
+
+    for k, (i, j, name) in enumerate([(0, 1, "x-y (ground plane)"), (0, 2, "x-z"),
+                                      (1, 2, "y-z")]):
+        ax = fig.add_subplot(2, 3, 4 + k)
+        for d in demos:
+            ax.plot(d[:, i], d[:, j], color="0.6", lw=0.7)
+        ax.plot(traj[:, i], traj[:, j], color="crimson", lw=2.5)
+        ax.plot(traj[0, i], traj[0, j], "o", color="crimson", ms=4)
+        ax.set_title(f"projection {name}")
+        ax.set_xlabel("xyz"[i] + " (m)")
+        ax.set_ylabel("xyz"[j] + " (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+    fig.tight_layout()
+    suffix = "." + out.rsplit(".", 1)[-1] if "." in out else ".png"
+    with atomic_path(out, suffix=suffix) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    return {"som": som is not None, "demonstrations": len(demos), "points": len(traj)}
+
+
+def run(args: argparse.Namespace) -> int:
+    from demograsp.learning.skill import GraspSkill
+
+    skill = GraspSkill.load(args.skill)
+    if not args.out:
+        raise DemograspError("--out is required")
+    info = draw_skill(skill, args.out, dpi=args.dpi)
+    if not info["som"]:
+        print("note: the skill stores no demonstrations; SOM panels left empty")
+    print(f"wrote {args.out}")
+    return 0
