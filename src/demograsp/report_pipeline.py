@@ -168,9 +168,10 @@ def _tracking_figure(recordings: Sequence[Path]) -> bytes | None:
 def _skill_figure(path: Path) -> bytes | None:
     try:
         from demograsp.learning.figures import draw_skill
+        from demograsp.learning.skill import GraspSkill
     except ImportError:
         return None
     with tempfile.TemporaryDirectory() as d:
         png = Path(d) / "skill.png"
-        draw_skill(path, str(png))
+        draw_skill(GraspSkill.load(path), str(png), dpi=80)
         return png.read_bytes() if png.is_file() else None
