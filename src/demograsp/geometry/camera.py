@@ -92,6 +92,17 @@ class StereoCamera:
             if os.path.exists(tmp):
                 os.unlink(tmp)
 
+    @classmethod
+    def ideal(cls, image_size: tuple[int, int] = (640, 480), hfov_deg: float = 60.0,
+              baseline: float = 0.10) -> "StereoCamera":
+        """A distortion-free parallel pair (right camera `baseline` metres along the left's +x):
+        the virtual stereo head used for synthetic data and tests."""
+        w, h = int(image_size[0]), int(image_size[1])
+        f = 0.5 * w / np.tan(np.radians(hfov_deg) / 2.0)
+        K = np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+        return cls(K, np.zeros(5), K.copy(), np.zeros(5), np.eye(3),
+                   np.array([-float(baseline), 0.0, 0.0]), (w, h))
+
     # ----------------------------------------------------------------- geometry
     @property
     def P1(self) -> np.ndarray:
@@ -130,7 +141,10 @@ class StereoCamera:
         uv = np.asarray(uv, float).reshape(-1, 1, 2)
         if not np.any(D):
             return uv.reshape(-1, 2).copy()
-        return cv2.undistortPoints(uv, K, D, P=K).reshape(-1, 2)
+        # more iterations than cv2.undistortPoints' default 5: strong lenses (the OpenCV
+        # sample's k1 = -0.27) otherwise leave ~0.05 px near the image corners
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
+        return cv2.undistortPoints(uv, K, D, R=None, P=K, criteria=crit).reshape(-1, 2)
 
     def triangulate(self, uv_left: np.ndarray, uv_right: np.ndarray) -> np.ndarray:
         """Linear triangulation (cv2.triangulatePoints) of corresponding pixels -> (N, 3) left
