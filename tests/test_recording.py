@@ -108,3 +108,20 @@ def test_calibration_yaml_round_trip(tmp_path):
     for a in ("K1", "D1", "K2", "D2", "R", "T"):
         np.testing.assert_allclose(getattr(back, a), getattr(cam, a))
     assert back.image_size == (640, 480) and back.rms == pytest.approx(0.42)
+
+
+def test_written_files_are_not_private(tmp_path):
+    """Atomic writes go through mkstemp (mode 0600); the result must get the usual mode."""
+    import os
+    import stat
+
+    cam = _camera()
+    with RecordingWriter(tmp_path / "rec", cam, 10.0, np.eye(4), video="png") as w:
+        w.add(np.zeros((48, 64, 3), np.uint8), np.zeros((48, 64, 3), np.uint8))
+    mask = os.umask(0)
+    os.umask(mask)
+    for p in (tmp_path / "rec", tmp_path / "rec" / "recording.json",
+              tmp_path / "rec" / "calibration.yaml"):
+        mode = stat.S_IMODE(p.stat().st_mode)
+        want = (0o777 if p.is_dir() else 0o666) & ~mask
+        assert mode == want, (p, oct(mode))

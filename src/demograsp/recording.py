@@ -24,7 +24,7 @@ import numpy as np
 
 from demograsp.errors import CalibrationError, RecordingError
 from demograsp.geometry.camera import StereoCamera
-from demograsp.io import read_csv, read_json, read_wav, write_csv, write_json, write_wav
+from demograsp.io import default_mode, read_csv, read_json, read_wav, write_csv, write_json, write_wav
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp")
 VIDEO_EXTS = (".mp4", ".avi", ".mkv", ".mov")
@@ -347,6 +347,7 @@ class RecordingWriter:
         self.meta = dict(meta or {})
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", dir=self.out.parent))
+        os.chmod(self.tmp, default_mode(directory=True))
         self.n = 0
         self._writers: dict[str, cv2.VideoWriter] = {}
         self._audio: tuple[np.ndarray, int] | None = None

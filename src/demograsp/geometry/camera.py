@@ -87,6 +87,9 @@ class StereoCamera:
             if self.rms is not None:
                 fs.write("rms", float(self.rms))
             fs.release()
+            from demograsp.io import default_mode
+
+            os.chmod(tmp, default_mode())
             os.replace(tmp, path)
         finally:
             if os.path.exists(tmp):
