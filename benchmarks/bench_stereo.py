@@ -1,0 +1,330 @@
+"""Benchmark of the stereo stage: calibration, 3D accuracy (raw triangulation vs the particle
+filter), the real STB pair, the filter on real motion capture, and throughput.
+
+    python benchmarks/bench_stereo.py [--quick] [--json OUT] [--studio DIR] [--data DIR]
+
+Tables on stdout. Studio recordings are rendered once into --studio (cached). Trackers are
+initialised from skin detection (the product path; reported as found / not) and, to measure the
+3D stage itself, from the true hand-mask ellipse of the first frame (`init="truth"`).
+Errors are against the studio's palm centre (truth/frames.csv x, y, z); the tracked point is
+the hand blob's centre, so the table also gives the error after removing a constant offset
+learned on the OTHER recordings of the same size (leave-one-out), and the error of the true
+mask centroids triangulated (what perfect 2D centroid tracking would give).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from demograsp.geometry.calibration import calibrate_stereo  # noqa: E402
+from demograsp.geometry.camera import StereoCamera  # noqa: E402
+from demograsp.geometry.transforms import apply_transform  # noqa: E402
+from demograsp.tracking.filter import ParticleFilter3D, rts_smooth  # noqa: E402
+from demograsp.tracking.stereo import (StereoHandTracker, epipolar_distance,  # noqa: E402
+                                       filter_centres, track_recording)
+
+
+def data_dir(args) -> Path:
+    for d in (args.data, "/work/shared/data", str(ROOT / "tests" / "data")):
+        if d and Path(d, "opencv_stereo_calib").is_dir():
+            return Path(d)
+    raise SystemExit("no data folder with opencv_stereo_calib found")
+
+
+# --------------------------------------------------------------------------- calibration
+def bench_calibration(data: Path) -> dict:
+    d = data / "opencv_stereo_calib"
+    L, R = sorted(glob.glob(str(d / "left*.jpg"))), sorted(glob.glob(str(d / "right*.jpg")))
+    t0 = time.perf_counter()
+    cam, rep = calibrate_stereo(L, R, board=(9, 6), square=0.025)
+    dt = time.perf_counter() - t0
+    out = {"pairs": len(rep.pairs), "rms_px": rep.rms, "rms_left_px": rep.rms_left,
+           "rms_right_px": rep.rms_right, "worst_pair": rep.pairs[int(np.argmax(
+               rep.pair_errors.max(1)))], "worst_pair_px": float(rep.pair_errors.max()),
+           "baseline_squares": float(cam.baseline / 0.025), "seconds": dt}
+    print("\n## Calibration (OpenCV sample, 13 real pairs, 9x6)")
+    print(f"{'pairs':>6} {'stereo RMS px':>14} {'left px':>8} {'right px':>8} "
+          f"{'worst pair px':>14} {'baseline (squares)':>19} {'s':>6}")
+    print(f"{out['pairs']:>6} {out['rms_px']:>14.3f} {out['rms_left_px']:>8.3f} "
+          f"{out['rms_right_px']:>8.3f} {out['worst_pair_px']:>14.3f} "
+          f"{out['baseline_squares']:>19.2f} {dt:>6.2f}")
+    return out
+
+
+# --------------------------------------------------------------------------- STB
+def bench_stb(data: Path) -> dict:
+    import scipy.io as sio
+
+    d = data / "stb_stereo_hand"
+    P = json.loads((d / "camera_params.json").read_text())["BB2Stereo"]
+    K = np.array([[P["fx"], 0, P["tx"]], [0, P["fy"], P["ty"]], [0, 0, 1.0]])
+    cam = StereoCamera(K, np.zeros(5), K, np.zeros(5), np.eye(3),
+                       [-P["baseline"] / 1000.0, 0, 0], (640, 480))
+    left, right = cv2.imread(str(d / "BB_left_0.png")), cv2.imread(str(d / "BB_right_0.png"))
+    joints = sio.loadmat(str(d / "B1Counting_BB.mat"))["handPara"][:, :, 0].T / 1000.0
+    palm, mean21 = joints[0], joints.mean(0)
+    out: dict = {}
+    print("\n## STB real stereo pair (B1Counting frame 0): triangulated hand centre")
+    print(f"{'method':<34} {'started':>7} {'epi px':>7} {'to palm mm':>11} "
+          f"{'to 21-joint mean mm':>20} {'depth err mm':>13}")
+    for name, n_upd, corr in (("skin init (mask centroid)", 0, "centroid"),
+                              ("EM-shift, centroid pairing", 3, "centroid"),
+                              ("EM-shift, matched pairing", 3, "match")):
+        tr = StereoHandTracker(cam, filter=False, correspondence=corr)
+        st = tr.start(left, right)
+        for _ in range(n_upd):
+            if st.started:
+                st = tr.update(left, right)
+        if not st.started:
+            out[name] = {"started": False, "reason": tr.last_rejection}
+            print(f"{name:<34} {'no':>7}  {tr.last_rejection}")
+            continue
+        p = st.p_left
+        epi = float(epipolar_distance(cam, st.left.center, st.right.center)[0])
+        r = {"started": True, "epipolar_px": epi,
+             "to_palm_mm": float(np.linalg.norm(p - palm) * 1000),
+             "to_mean21_mm": float(np.linalg.norm(p - mean21) * 1000),
+             "depth_err_mm": float((p[2] - palm[2]) * 1000)}
+        out[name] = r
+        print(f"{name:<34} {'yes':>7} {epi:>7.1f} {r['to_palm_mm']:>11.1f} "
+              f"{r['to_mean21_mm']:>20.1f} {r['depth_err_mm']:>13.1f}")
+    return out
+
+
+# --------------------------------------------------------------------------- mocap filter
+def load_mocap(path: Path) -> np.ndarray:
+    lines = path.read_text().splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("Frame\t"))
+    j = lines[head].split("\t").index("hand_top X")
+    return np.asarray([ln.split("\t")[j:j + 3] for ln in lines[head + 1:] if ln.strip()],
+                      float) / 1000.0
+
+
+def bench_mocap(data: Path, quick: bool) -> dict:
+    p = load_mocap(data / "dfki_hand_mocap" / "recording.tsv")[::4]
+    p = p[:300] if quick else p
+    p = p - p.mean(0)
+    truth = p[:, [1, 2, 0]] * np.array([1.0, -1.0, 1.0]) + np.array([0.0, 0.05, 1.0])
+    cam = StereoCamera.ideal((640, 480), 60.0, 0.10)
+    rows = {}
+    print(f"\n## Filter on real motion (DFKI hand_top, {len(truth)} frames at 25 Hz, ~1 m, "
+          "640x480 virtual pair, white pixel noise)")
+    print(f"{'noise px':>8} {'raw cm':>8} {'filter cm':>10} {'RTS cm':>8} {'ms/frame':>9}")
+    for sigma in (0.5, 1.5):
+        res = []
+        for seed in range(1 if quick else 3):
+            rng = np.random.default_rng(seed)
+            ul = cam.project(truth, "left") + rng.normal(0, sigma, (len(truth), 2))
+            ur = cam.project(truth, "right") + rng.normal(0, sigma, (len(truth), 2))
+            raw = cam.triangulate(ul, ur)
+            pf = ParticleFilter3D(cam, pixel_sigma=sigma, dt=0.04, seed=seed)
+            t0 = time.perf_counter()
+            est = [pf.step(a, b) for a, b in zip(ul, ur)]
+            ms = (time.perf_counter() - t0) / len(est) * 1000
+            m = np.array([np.r_[e.p_left, e.v_left] for e in est])
+            sm, _ = rts_smooth(m, np.array([e.cov6 for e in est]), 0.04, pf.accel_sigma,
+                               velocity_tau=pf.velocity_tau)
+
+            def rm(a):
+                return float(np.sqrt(np.mean(np.sum((a[10:] - truth[10:]) ** 2, 1))) * 100)
+            res.append((rm(raw), rm(m[:, :3]), rm(sm[:, :3]), ms))
+        r = np.mean(res, axis=0)
+        rows[str(sigma)] = {"raw_cm": r[0], "filter_cm": r[1], "rts_cm": r[2], "ms": r[3]}
+        print(f"{sigma:>8.1f} {r[0]:>8.2f} {r[1]:>10.2f} {r[2]:>8.2f} {r[3]:>9.2f}")
+    return rows
+
+
+# --------------------------------------------------------------------------- studio
+STUDIO_QUICK = [("box", 1, 1)]
+# how the two views' points are paired: the two tracked centres (paper), the left centre and
+# its NCC match in the right image, and the tracker's palm re-centring (skin.hand_in_blob)
+PAIRINGS = [("centroid", {}), ("match", {"correspondence": "match"})]
+try:
+    import inspect
+
+    from demograsp.tracking.emshift import EMShiftTracker
+    if "refine" in inspect.signature(EMShiftTracker).parameters:
+        PAIRINGS.append(("palm", {"tracker_kw": {"refine": "palm"}}))
+except ImportError:           # pragma: no cover
+    pass
+STUDIO_FULL = [("box", 1, 1), ("bottle", 3, 2), ("book", 4, 2)]
+
+
+def studio_recordings(root: Path, quick: bool) -> list[tuple[str, Path, tuple[int, int]]]:
+    from demograsp.synth.studio import render_recording
+
+    out = []
+    for size in ((640, 480),) if quick else ((320, 240), (640, 480)):
+        for obj, seed, demos in (STUDIO_QUICK if quick else STUDIO_FULL):
+            name = f"{obj}{seed}_d{demos}_{size[0]}"
+            path = root / name
+            if not (path / "recording.json").is_file():
+                print(f"rendering {name} ...", file=sys.stderr, flush=True)
+                render_recording(path, object=obj, demos=demos, seed=seed, size=size,
+                                 progress=False)
+            out.append((name, path, size))
+    return out
+
+
+def bench_studio(root: Path, quick: bool) -> dict:
+    from demograsp.recording import Recording
+
+    recs = studio_recordings(root, quick)
+    results: dict = {}
+    cache: dict = {}
+    print("\n## Studio recordings: 3D error vs the palm-centre truth (robot frame)")
+    print("init=skin: does skin initialisation start the trackers (frame)?  The rest uses "
+          "init=truth (first frame's true hand-mask ellipse).")
+    for name, path, size in recs:
+        rec = Recording.open(path)
+        f = rec.truth().frames
+        truth = np.c_[f["x"], f["y"], f["z"]]
+        blob = apply_transform(rec.robot_T_left, rec.camera.triangulate(
+            np.c_[f["l_mx"], f["l_my"]], np.c_[f["r_mx"], f["r_my"]]))
+        dist = np.linalg.norm(np.c_[f["xl"], f["yl"], f["zl"]], axis=1)
+        skin = track_recording(path, raw=True, progress=False, keep_states=False,
+                               max_frames=60)
+        started = np.flatnonzero(np.isfinite(skin.p_robot[:, 0]))
+        skin_err = _err(skin.p_robot, truth[:len(skin)], ~skin.lost_left & ~skin.lost_right)
+        for corr, kw in PAIRINGS:
+            t0 = time.perf_counter()
+            tr = track_recording(path, raw=True, progress=False, init="truth",
+                                 keep_states=False, **kw)
+            secs = time.perf_counter() - t0
+            P, conf, info = filter_centres(rec.camera, tr.centers_left, tr.right_measured,
+                                           tr.scores_left, tr.scores_right, tr.lost_left,
+                                           tr.lost_right, rec.fps, rec.robot_T_left)
+            both = ~tr.lost_left & ~tr.lost_right
+            cache[(name, corr)] = dict(raw=tr.p_robot, filt=P, truth=truth, both=both,
+                                       size=size)
+            results[f"{name}/{corr}"] = {
+                "frames": len(tr), "both_tracked": float(both.mean()),
+                "hand_distance_m": [float(dist.min()), float(dist.max())],
+                "skin_init_frame": int(started[0]) if started.size else None,
+                "skin_init_first60_raw": skin_err,
+                "pixel_sigma": info["pixel_sigma"], "pairs_per_s_incl_decode": len(tr) / secs,
+                "raw": _err(tr.p_robot, truth, both), "filtered": _err(P, truth, both),
+                "filtered_vs_blob_truth": _err(P, blob, both),
+                "true_mask_centroids": _err(blob, truth, np.isfinite(blob[:, 0]))}
+    # leave-one-out constant offset (blob centre -> palm centre), same size, same pairing
+    for (name, corr), c in cache.items():
+        others = [o for (n, k), o in cache.items()
+                  if k == corr and n != name and o["size"] == c["size"]]
+        if not others:
+            continue
+        d = np.concatenate([(o["truth"] - o["filt"])[o["both"]] for o in others])
+        off = np.nanmedian(d, axis=0)
+        results[f"{name}/{corr}"]["filtered_loo_offset"] = _err(c["filt"] + off, c["truth"],
+                                                                c["both"])
+        results[f"{name}/{corr}"]["loo_offset_cm"] = (off * 100).tolist()
+    hdr = (f"{'recording':<18} {'pairing':<9} {'dist m':>9} {'skin@':>5} {'both%':>6} "
+           f"{'raw rmse':>8} {'raw max':>7} {'filt rmse':>9} {'filt max':>8} "
+           f"{'+LOO off':>8} {'vs blob':>7} {'mask bound':>10} {'skin60':>6}")
+    print(hdr)
+    for key, r in results.items():
+        name, corr = key.split("/")
+        loo = r.get("filtered_loo_offset", {}).get("rmse_cm", float("nan"))
+        d0, d1 = r["hand_distance_m"]
+        print(f"{name:<18} {corr:<9} {d0:>4.2f}-{d1:<4.2f}"
+              f" {str(r['skin_init_frame']):>5} {100 * r['both_tracked']:>6.1f} "
+              f"{r['raw']['rmse_cm']:>8.2f} {r['raw']['max_cm']:>7.2f} "
+              f"{r['filtered']['rmse_cm']:>9.2f} {r['filtered']['max_cm']:>8.2f} "
+              f"{loo:>8.2f} {r['filtered_vs_blob_truth']['rmse_cm']:>7.2f} "
+              f"{r['true_mask_centroids']['rmse_cm']:>10.2f} "
+              f"{r['skin_init_first60_raw']['rmse_cm']:>6.2f}")
+    print("(cm; max = worst frame while both views track; '+LOO off' = filtered after the "
+          "constant offset of the other recordings; 'vs blob' = filtered vs triangulated "
+          "true mask centroids; 'mask bound' = true mask centroids vs palm; 'skin60' = raw rmse of "
+          "the first 60 frames when skin initialisation starts the trackers)")
+    return results
+
+
+def _err(P: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict:
+    e = np.linalg.norm(P - truth, axis=1)
+    ok = np.asarray(valid, bool) & np.isfinite(e)
+    if not ok.any():
+        return {"rmse_cm": float("nan"), "max_cm": float("nan"), "n": 0}
+    return {"rmse_cm": float(np.sqrt(np.mean(e[ok] ** 2)) * 100),
+            "median_cm": float(np.median(e[ok]) * 100), "max_cm": float(e[ok].max() * 100),
+            "n": int(ok.sum())}
+
+
+# --------------------------------------------------------------------------- throughput
+def bench_throughput(root: Path, quick: bool) -> dict:
+    from demograsp.recording import Recording
+
+    recs = studio_recordings(root, True)
+    name, path, _ = recs[0]
+    rec = Recording.open(path)
+    n = 60 if quick else 150
+    L, R = rec.read_frames(list(range(min(n, rec.n_frames))))
+    f = rec.truth().frames
+    c = lambda v: (np.array([f[f"{v}_mx"][0], f[f"{v}_my"][0]]),  # noqa: E731
+                   np.array([[f[f"{v}_cov_xx"][0], f[f"{v}_cov_xy"][0]],
+                             [f[f"{v}_cov_xy"][0], f[f"{v}_cov_yy"][0]]]))
+    # anchor: BGR->HSV of one 640x480 frame (FIELD-NOTES: 0.43 ms on an unloaded core)
+    t0 = time.perf_counter()
+    for img in L:
+        cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    anchor_ms = (time.perf_counter() - t0) / len(L) * 1000
+    out = {"anchor_bgr2hsv_ms": anchor_ms, "frames": len(L), "cv2_threads": cv2.getNumThreads()}
+    print(f"\n## Throughput, 640x480, frames in memory ({name}), one core "
+          f"(cv2 threads = {cv2.getNumThreads()})")
+    print(f"{'configuration':<40} {'pairs/s':>8} {'ms/pair':>8} {'x anchor':>9}")
+    for label, kw in (("2 trackers + filter (centroid)", dict(correspondence="centroid")),
+                      ("2 trackers + filter (matched pairing)", dict(correspondence="match")),
+                      ("2 trackers, raw triangulation", dict(filter=False))):
+        tr = StereoHandTracker(rec.camera, rec.robot_T_left, **kw)
+        st = tr.start(L[0], R[0], c("l"), c("r"))
+        t0 = time.perf_counter()
+        for a, b in zip(L[1:], R[1:]):
+            tr.update(a, b) if tr.started else tr.start(a, b)
+        ms = (time.perf_counter() - t0) / (len(L) - 1) * 1000
+        out[label] = {"pairs_per_s": 1000 / ms, "ms": ms, "ratio_to_anchor": ms / anchor_ms}
+        print(f"{label:<40} {1000 / ms:>8.1f} {ms:>8.2f} {ms / anchor_ms:>9.1f}")
+        del st
+    print(f"anchor: BGR->HSV {anchor_ms:.3f} ms/frame in this run")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="short run (one studio recording)")
+    ap.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    ap.add_argument("--studio", default="/tmp/demograsp_bench_stereo",
+                    help="folder for (cached) studio recordings")
+    ap.add_argument("--data", default=None, help="data folder (default /work/shared/data)")
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    data = data_dir(args)
+    root = Path(args.studio)
+    root.mkdir(parents=True, exist_ok=True)
+    res = {"quick": args.quick, "data": str(data)}
+    res["calibration"] = bench_calibration(data)
+    res["stb"] = bench_stb(data)
+    res["mocap_filter"] = bench_mocap(data, args.quick)
+    res["studio"] = bench_studio(root, args.quick)
+    res["throughput"] = bench_throughput(root, args.quick)
+    if args.json:
+        from demograsp.io import write_json
+        write_json(args.json, res)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

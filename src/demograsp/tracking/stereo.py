@@ -1,0 +1,776 @@
+"""Stereo hand tracking: two 2D trackers, triangulation and the 3D particle filter -> HandTrack.
+
+Paper §IV-A, last paragraph: the hand is tracked in both images; the two ellipse centres are
+taken as corresponding points and triangulated; a particle filter compensates the rough
+correspondence. SPEC §3: one 3D point per frame in metres in the robot frame, with a confidence.
+
+- `StereoHandTracker`: skin initialisation (`skin.find_hand`) in both views, accepted only when
+  the two detections are epipolar-consistent (the right centre near the epipolar line of the
+  left one, triangulating within a plausible depth range); two `EMShiftTracker`s; a view whose
+  centre breaks the epipolar or depth check while the other tracks is treated as lost (it has
+  jumped to the face or to clutter) and, after a couple of frames, re-seeded by searching the
+  good view's hand region along the epipolar line (`match_region`, `epipolar_box`);
+  `ParticleFilter3D` turns the centres into a 3D point and a confidence; when both views stay
+  lost the skin initialisation runs again. Pairing: the two centres (default, the paper's) or
+  the left centre with its NCC match in the right image (`correspondence="match"`).
+- `track_recording(path)`: the whole recording -> `HandTrack`. Both views are tracked first,
+  then the filter runs over the recorded centres (`filter_centres`: pixel noise measured from
+  the data, RTS backward smoothing since the future is known offline); `HandTrack.write_csv`
+  gives `frame,t,x,y,z,confidence,lost_left,lost_right,lx,ly,rx,ry` (robot frame, metres).
+
+The point tracked is the centre of the visible hand blob in each image, not the palm centre:
+on studio recordings the two differ by a few cm, depending on the hand's pose (benchmark:
+benchmarks/bench_stereo.py). `estimate_offset` / `HandTrack.with_offset` measure and apply a
+constant offset where one is wanted; nothing is applied by default.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from demograsp.errors import RecordingError
+from demograsp.geometry.camera import StereoCamera
+from demograsp.geometry.transforms import apply_transform
+from demograsp.tracking.emshift import EMShiftTracker, TrackState
+from demograsp.tracking.filter import ParticleFilter3D, estimate_pixel_noise, rts_smooth
+from demograsp.tracking.skin import find_hand
+
+CSV_COLUMNS = ("frame", "t", "x", "y", "z", "confidence", "lost_left", "lost_right",
+               "lx", "ly", "rx", "ry")
+
+
+def fundamental_matrix(camera: StereoCamera) -> np.ndarray:
+    """F with x_right^T F x_left = 0 for undistorted pixels (from K1, K2, R, T)."""
+    tx = np.array([[0, -camera.T[2], camera.T[1]], [camera.T[2], 0, -camera.T[0]],
+                   [-camera.T[1], camera.T[0], 0]])
+    return np.linalg.inv(camera.K2).T @ tx @ camera.R @ np.linalg.inv(camera.K1)
+
+
+def epipolar_distance(camera: StereoCamera, uv_left: np.ndarray, uv_right: np.ndarray,
+                      F: np.ndarray | None = None) -> np.ndarray:
+    """Distance (px, right image, undistorted) of each right point from the epipolar line of its
+    left point: 0 for a true correspondence. (N, 2), (N, 2) -> (N,). `F`: a precomputed
+    `fundamental_matrix(camera)`."""
+    a = camera.undistort(np.asarray(uv_left, float).reshape(-1, 2), "left")
+    b = camera.undistort(np.asarray(uv_right, float).reshape(-1, 2), "right")
+    F = fundamental_matrix(camera) if F is None else F
+    ha = np.c_[a, np.ones(len(a))]
+    hb = np.c_[b, np.ones(len(b))]
+    lines = ha @ F.T                                  # l = F x_left, in the right image
+    return np.abs(np.sum(lines * hb, axis=1)) / np.maximum(np.hypot(lines[:, 0], lines[:, 1]),
+                                                          1e-12)
+
+
+def match_region(src_gray: np.ndarray, dst_gray: np.ndarray, state: TrackState,
+                 centre_box: tuple[float, float, float, float], n_sigma: float = 2.0
+                 ) -> tuple[np.ndarray, float] | None:
+    """Find a tracked hand region of one view in the other view, to sub-pixel precision.
+
+    The tracker's ellipse (to `n_sigma`) cut out of `src_gray`, masked by the ellipse kernel
+    times the tracker's step-2 weights (hand pixels count, background hardly), is searched in
+    `dst_gray` with masked zero-mean normalised cross-correlation for every candidate centre
+    in `centre_box` (x0, y0, x1, y1; dst pixels). The peak is refined by a 2-D quadratic.
+    Returns (dst point corresponding to the src centre, NCC peak) or None when nothing
+    fits. Two centroids of two segmentations are only a rough correspondence (the paper's
+    words); the same pixels found in both views are a tight one.
+    """
+    import cv2
+
+    H, W = src_gray.shape[:2]
+    c = np.asarray(state.center, float)
+    sd = np.sqrt(np.maximum(np.diag(state.cov), 1.0)) * n_sigma
+    x0, y0 = int(max(np.floor(c[0] - sd[0]), 0)), int(max(np.floor(c[1] - sd[1]), 0))
+    x1, y1 = int(min(np.ceil(c[0] + sd[0]) + 1, W)), int(min(np.ceil(c[1] + sd[1]) + 1, H))
+    if x1 - x0 < 5 or y1 - y0 < 5:
+        return None
+    tpl = src_gray[y0:y1, x0:x1]
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    dx, dy = xx - c[0], yy - c[1]
+    inv = np.linalg.inv(state.cov)
+    m2 = inv[0, 0] * dx * dx + 2 * inv[0, 1] * dx * dy + inv[1, 1] * dy * dy
+    mask = np.where(m2 < n_sigma ** 2, np.exp(-0.5 * m2), 0.0).astype(np.float32)
+    rx0, ry0, rx1, ry1 = state.region
+    ix0, iy0, ix1, iy1 = max(x0, rx0), max(y0, ry0), min(x1, rx1), min(y1, ry1)
+    if ix1 > ix0 and iy1 > iy0 and state.weights.size:
+        w = np.zeros((y1 - y0, x1 - x0), np.float32)
+        w[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] = state.weights[iy0 - ry0:iy1 - ry0,
+                                                                 ix0 - rx0:ix1 - rx0]
+        mask *= np.minimum(w, 1.0)
+    if float(mask.sum()) < 10.0:
+        return None
+    ox, oy = c[0] - x0, c[1] - y0                 # centre inside the template
+    Hd, Wd = dst_gray.shape[:2]
+    tx0 = int(max(np.floor(centre_box[0] - ox), 0))
+    ty0 = int(max(np.floor(centre_box[1] - oy), 0))
+    tx1 = int(min(np.ceil(centre_box[2] - ox) + tpl.shape[1], Wd))
+    ty1 = int(min(np.ceil(centre_box[3] - oy) + tpl.shape[0], Hd))
+    strip = dst_gray[ty0:ty1, tx0:tx1]
+    if strip.shape[0] < tpl.shape[0] + 2 or strip.shape[1] < tpl.shape[1] + 2:
+        return None
+    res = cv2.matchTemplate(strip, tpl, cv2.TM_CCOEFF_NORMED, mask=mask)
+    res = np.nan_to_num(res, nan=-1.0, posinf=-1.0, neginf=-1.0)
+    iy, ix = np.unravel_index(int(np.argmax(res)), res.shape)
+
+    fx, fy = _peak_subpixel(res, iy, ix)
+    return np.array([tx0 + fx + ox, ty0 + fy + oy]), float(res[iy, ix])
+
+
+def _peak_subpixel(res: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
+    """Sub-pixel peak of a correlation surface: a 2-D quadratic fitted to the 3x3
+    neighbourhood (falls back to the integer peak at borders or when it is not a maximum)."""
+    if not (0 < iy < res.shape[0] - 1 and 0 < ix < res.shape[1] - 1):
+        return float(ix), float(iy)
+    z = res[iy - 1:iy + 2, ix - 1:ix + 2].astype(np.float64)
+    gx = 0.5 * (z[1, 2] - z[1, 0])
+    gy = 0.5 * (z[2, 1] - z[0, 1])
+    hxx = z[1, 2] - 2 * z[1, 1] + z[1, 0]
+    hyy = z[2, 1] - 2 * z[1, 1] + z[0, 1]
+    hxy = 0.25 * (z[2, 2] - z[2, 0] - z[0, 2] + z[0, 0])
+    det = hxx * hyy - hxy * hxy
+    if det <= 0 or hxx >= 0:
+        return float(ix), float(iy)
+    dx = -(hyy * gx - hxy * gy) / det
+    dy = -(hxx * gy - hxy * gx) / det
+    return ix + float(np.clip(dx, -0.5, 0.5)), iy + float(np.clip(dy, -0.5, 0.5))
+
+
+def match_right(left_gray: np.ndarray, right_gray: np.ndarray, state_left: TrackState,
+                guess_right: np.ndarray, search: int = 24, search_y: int = 4
+                ) -> tuple[np.ndarray, float] | None:
+    """`match_region` of the left hand region around `guess_right` (the right tracker's
+    centre): +-`search` px along x, +-`search_y` px across."""
+    g = np.asarray(guess_right, float)
+    return match_region(left_gray, right_gray, state_left,
+                        (g[0] - search, g[1] - search_y, g[0] + search, g[1] + search_y))
+
+
+def epipolar_box(camera: StereoCamera, uv: np.ndarray, view: str,
+                 depth_range: tuple[float, float], margin: float = 4.0
+                 ) -> tuple[float, float, float, float]:
+    """Box (x0, y0, x1, y1) in the OTHER view around the epipolar segment of pixel `uv` of
+    `view` for depths in `depth_range` (metres along that view's optical axis)."""
+    K_src = camera.K1 if view == "left" else camera.K2
+    u = camera.undistort(np.asarray(uv, float).reshape(1, 2), view)[0]
+    ray = np.linalg.solve(K_src, np.array([u[0], u[1], 1.0]))
+    depths = np.linspace(depth_range[0], depth_range[1], 16)
+    pts = depths[:, None] * ray[None, :]
+    if view == "left":
+        pix = camera.project(pts, "right")
+    else:
+        pix = camera.project((pts - camera.T) @ camera.R, "left")
+    return (float(pix[:, 0].min() - margin), float(pix[:, 1].min() - margin),
+            float(pix[:, 0].max() + margin), float(pix[:, 1].max() + margin))
+
+
+class _LazyGray:
+    """The two frames in grey, converted on first use."""
+
+    def __init__(self, left: np.ndarray, right: np.ndarray) -> None:
+        self._bgr = (left, right)
+        self._gray: list[np.ndarray | None] = [None, None]
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if self._gray[i] is None:
+            import cv2
+
+            self._gray[i] = cv2.cvtColor(self._bgr[i], cv2.COLOR_BGR2GRAY)
+        return self._gray[i]
+
+
+@dataclass
+class _Given:
+    """An initial ellipse given by the caller instead of a skin detection."""
+
+    center: np.ndarray
+    cov: np.ndarray
+    mask: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.center = np.asarray(self.center, float).reshape(2)
+        self.cov = np.asarray(self.cov, float).reshape(2, 2)
+
+
+@dataclass
+class StereoState:
+    """One frame of stereo tracking. Positions in metres; NaN where unknown."""
+
+    p_robot: np.ndarray              # (3,) the output: filtered (or raw when filter=False)
+    p_raw_robot: np.ndarray          # (3,) plain triangulation of the two centres
+    p_left: np.ndarray               # (3,) the output in the left camera frame
+    confidence: float
+    left: TrackState | None
+    right: TrackState | None
+    lost_left: bool
+    lost_right: bool
+    started: bool
+    epipolar_px: float = float("nan")
+    cov6: np.ndarray | None = None   # filter posterior (left frame) for offline smoothing
+    reinit: bool = False
+    v_left: np.ndarray | None = None  # filter velocity (left frame, m/s)
+    match_right: np.ndarray | None = None  # right point matched to the left centre (px)
+    match_score: float = float("nan")     # its NCC peak
+
+
+class StereoHandTracker:
+    """Two EM-shift trackers + triangulation + a 3D particle filter.
+
+    `robot_T_left` maps left-camera points to the robot frame. `features` goes to both 2D
+    trackers; `filter=False` outputs the plain triangulation (the paper's 'rough' estimate).
+    `epipolar_tol` (px) is the largest epipolar distance accepted between the two centres, at
+    initialisation and while tracking, raised to `epipolar_rel` times the hand ellipse's mean
+    standard deviation for big hands (two views of a blob never segment identically);
+    `depth_range` (m) bounds plausible hand distances.
+    `reinit_after` frames with both views lost trigger a new skin initialisation.
+    `correspondence`: "centroid" (default) pairs the two tracked centres (the paper); "match"
+    pairs the left centre with the point where the left hand region matches the right image
+    (`match_right`, NCC peak >= `min_match`; else it falls back to the right centre).
+    A view lost (or dropped as inconsistent) for `reseed_after` frames while the other tracks
+    is re-seeded: the good view's hand region is searched along the epipolar line in the
+    lost view (`epipolar_box`, depths within `reseed_depth` of the filter's estimate) and the
+    lost tracker restarts at a match with NCC >= `reseed_min`.
+    Both trackers jumping together onto another skin-coloured object (the face) is caught in
+    3D: a triangulated point farther from the last accepted one than `max_speed` (m/s) allows
+    marks both views lost, for at most `max_jump_frames` frames in a row (then the new place
+    is believed).
+    `tracker_kw` / `filter_kw` go to `EMShiftTracker` / `ParticleFilter3D`. The filter's
+    `pixel_sigma` follows the centres' measured noise over the last `noise_window` frames
+    (`estimate_pixel_noise`) unless `filter_kw` fixes it.
+    """
+
+    def __init__(self, camera: StereoCamera, robot_T_left: np.ndarray | None = None,
+                 features: str = "color+texture", filter: bool = True, fps: float = 25.0,
+                 epipolar_tol: float = 12.0, epipolar_rel: float = 0.5,
+                 depth_range: tuple[float, float] = (0.2, 3.0),
+                 reinit_after: int = 10, tracker_kw: dict | None = None,
+                 filter_kw: dict | None = None, seed: int | np.random.Generator | None = 0,
+                 noise_window: int = 50, correspondence: str = "centroid",
+                 match_search: int = 24, min_match: float = 0.3, reseed_after: int = 2,
+                 reseed_min: float = 0.5, reseed_depth: float = 0.3,
+                 max_speed: float = 3.0, max_jump_frames: int = 12) -> None:
+        if correspondence not in ("match", "centroid"):
+            raise ValueError(f"correspondence must be 'match' or 'centroid', not "
+                             f"{correspondence!r}")
+        self.correspondence = correspondence
+        self.match_search = int(match_search)
+        self.min_match = float(min_match)
+        self.reseed_after = int(reseed_after)
+        self.reseed_min = float(reseed_min)
+        self.reseed_depth = float(reseed_depth)
+        self._one_lost = [0, 0]
+        self.reseeds = 0
+        self.max_speed = float(max_speed)
+        self.max_jump_frames = int(max_jump_frames)
+        self._last_p: np.ndarray | None = None
+        self._since_p = 0
+        self._jumps = 0
+        self.camera = camera
+        self._F = fundamental_matrix(camera)
+        self.robot_T_left = np.eye(4) if robot_T_left is None else np.asarray(robot_T_left,
+                                                                               float)
+        self.features = features
+        self.use_filter = bool(filter)
+        self.fps = float(fps)
+        self.epipolar_tol = float(epipolar_tol)
+        self.epipolar_rel = float(epipolar_rel)
+        self.depth_range = (float(depth_range[0]), float(depth_range[1]))
+        self.reinit_after = int(reinit_after)
+        self.tracker_kw = dict(tracker_kw or {})
+        fk = {"dt": 1.0 / self.fps, "seed": seed}
+        fk.update(filter_kw or {})
+        self.filter_kw = fk
+        self.adapt_noise = "pixel_sigma" not in (filter_kw or {})
+        self._recent = (deque(maxlen=int(noise_window)), deque(maxlen=int(noise_window)))
+        self.left_tracker: EMShiftTracker | None = None
+        self.right_tracker: EMShiftTracker | None = None
+        self.pf: ParticleFilter3D | None = None
+        self.started = False
+        self._both_lost = 0
+        self.last_rejection = ""
+
+    # ------------------------------------------------------------------ initialisation
+    def start(self, left: np.ndarray | list[np.ndarray], right: np.ndarray | list[np.ndarray],
+              init_left: tuple[np.ndarray, np.ndarray] | None = None,
+              init_right: tuple[np.ndarray, np.ndarray] | None = None) -> StereoState:
+        """Skin initialisation in both views (a frame each, or a few recent frames each so
+        that the moving hand is preferred over the face). Starts only when the detections are
+        epipolar-consistent; otherwise returns a not-started state (`last_rejection` says
+        why) and the caller tries again on a later frame. `init_left` / `init_right`
+        ((centre, cov) ellipses, e.g. a user's selection) replace skin detection in that
+        view; the epipolar check still applies."""
+        lefts = [left] if isinstance(left, np.ndarray) else list(left)
+        rights = [right] if isinstance(right, np.ndarray) else list(right)
+        det_l = _Given(*init_left) if init_left is not None else find_hand(lefts)
+        det_r = _Given(*init_right) if init_right is not None else find_hand(rights)
+        if det_l is None or det_r is None:
+            self.last_rejection = "no skin blob in " + " and ".join(
+                v for v, d in (("left", det_l), ("right", det_r)) if d is None)
+            return self._not_started()
+        ok, why, epi = self._consistent(det_l.center, det_r.center,
+                                        self._tolerance(det_l.cov, det_r.cov))
+        if not ok:
+            self.last_rejection = why
+            return self._not_started()
+        self.left_tracker = EMShiftTracker(self.features, **self.tracker_kw)
+        self.right_tracker = EMShiftTracker(self.features, **self.tracker_kw)
+        st_l = self.left_tracker.start(lefts[-1], center=det_l.center, cov=det_l.cov,
+                                       mask=det_l.mask)
+        st_r = self.right_tracker.start(rights[-1], center=det_r.center, cov=det_r.cov,
+                                        mask=det_r.mask)
+        self.pf = ParticleFilter3D(self.camera, **self.filter_kw) if self.use_filter else None
+        for q in self._recent:
+            q.clear()
+        self._one_lost = [0, 0]
+        self._last_p, self._since_p, self._jumps = None, 0, 0
+        self.started = True
+        self._both_lost = 0
+        self.last_rejection = ""
+        return self._combine(st_l, st_r, lefts[-1], rights[-1], reinit=True)
+
+    def _tolerance(self, cov_l: np.ndarray, cov_r: np.ndarray) -> float:
+        """Epipolar tolerance (px) for two ellipses: fixed, or relative to their size."""
+        sd = 0.5 * (np.sqrt(np.trace(cov_l) / 2.0) + np.sqrt(np.trace(cov_r) / 2.0))
+        return max(self.epipolar_tol, self.epipolar_rel * float(sd))
+
+    def _consistent(self, c_l: np.ndarray, c_r: np.ndarray, tol: float
+                    ) -> tuple[bool, str, float]:
+        epi = float(epipolar_distance(self.camera, c_l, c_r, self._F)[0])
+        if epi > tol:
+            return False, f"epipolar distance {epi:.1f} px > {tol:.1f} px", epi
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = self.camera.triangulate(np.reshape(c_l, (1, 2)), np.reshape(c_r, (1, 2)))[0]
+        if not (self.depth_range[0] <= p[2] <= self.depth_range[1]):
+            return False, f"triangulated depth {p[2]:.2f} m outside {self.depth_range}", epi
+        return True, "", epi
+
+    def _not_started(self) -> StereoState:
+        nan3 = np.full(3, np.nan)
+        return StereoState(nan3, nan3.copy(), nan3.copy(), 0.0, None, None, True, True, False)
+
+    def _plausible(self, p_left: np.ndarray) -> bool:
+        """Is a new triangulated point reachable from the last accepted one at `max_speed`?
+        Accepted points (and, after `max_jump_frames` refusals, the refused place) become the
+        new reference."""
+        if self._last_p is None or not np.isfinite(self.max_speed):
+            ok = True
+        else:
+            reach = self.max_speed * self._since_p / self.fps + 0.05
+            ok = float(np.linalg.norm(p_left - self._last_p)) <= reach
+        if ok or self._jumps >= self.max_jump_frames:
+            self._last_p, self._since_p, self._jumps = p_left.copy(), 0, 0
+            return True
+        self._jumps += 1
+        return False
+
+    def _reseed(self, view: int, good: TrackState, gray: "_LazyGray",
+                frame: np.ndarray) -> TrackState | None:
+        """Search the good view's hand region along its epipolar line in the lost view (depths
+        near the filter's estimate when there is one) and restart the lost view's tracker
+        there when the match is convincing."""
+        src, dst = (1, 0) if view == 0 else (0, 1)
+        lo, hi = self.depth_range
+        if self.pf is not None and self.pf.initialised:
+            z = float(self.pf.position[2])
+            lo, hi = max(lo, z - self.reseed_depth), min(hi, z + self.reseed_depth)
+            if lo >= hi:
+                lo, hi = self.depth_range
+        box = epipolar_box(self.camera, good.center, ("left", "right")[src], (lo, hi))
+        m = match_region(gray[src], gray[dst], good, box)
+        if m is None or m[1] < self.reseed_min:
+            return None
+        tracker = self.left_tracker if view == 0 else self.right_tracker
+        assert tracker is not None
+        try:
+            st = tracker.start(frame, center=m[0], cov=good.cov)
+        except ValueError:
+            return None
+        return st if not st.lost else None
+
+    # ------------------------------------------------------------------ tracking
+    def update(self, left: np.ndarray, right: np.ndarray) -> StereoState:
+        """Track one stereo pair (after a successful `start`)."""
+        if not self.started or self.left_tracker is None or self.right_tracker is None:
+            raise RuntimeError("call start() (and check .started) before update()")
+        st_l = self.left_tracker.update(left)
+        st_r = self.right_tracker.update(right)
+        return self._combine(st_l, st_r, left, right, reinit=False)
+
+    def _combine(self, st_l: TrackState, st_r: TrackState, left: np.ndarray,
+                 right: np.ndarray, reinit: bool) -> StereoState:
+        gray = _LazyGray(left, right)          # converted only if a match needs it
+        lost_l, lost_r = bool(st_l.lost), bool(st_r.lost)
+        epi = float("nan")
+        if not lost_l and not lost_r:
+            epi = float(epipolar_distance(self.camera, st_l.center, st_r.center, self._F)[0])
+            bad = epi > self._tolerance(st_l.cov, st_r.cov)
+            if not bad:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    z = self.camera.triangulate(st_l.center[None], st_r.center[None])[0, 2]
+                bad = not (self.depth_range[0] <= z <= self.depth_range[1])
+            if bad:
+                # one tracker has jumped: drop the view that disagrees with the filter's
+                # prediction (or the one with the lower score when there is no filter)
+                if self.pf is not None and self.pf.initialised:
+                    pl, pr = self.pf.project(self.pf.position[None])
+                    d_l = np.linalg.norm(self.camera.undistort(st_l.center, "left") - pl[0])
+                    d_r = np.linalg.norm(self.camera.undistort(st_r.center, "right") - pr[0])
+                    drop_left = d_l > d_r
+                else:
+                    drop_left = st_l.score < st_r.score
+                lost_l, lost_r = (True, lost_r) if drop_left else (lost_l, True)
+        # a view lost while the other tracks well is re-seeded through the epipolar geometry
+        self._one_lost = [self._one_lost[0] + 1 if (lost_l and not lost_r) else 0,
+                          self._one_lost[1] + 1 if (lost_r and not lost_l) else 0]
+        for v in (0, 1):
+            if self._one_lost[v] >= self.reseed_after:
+                good = st_r if v == 0 else st_l
+                new = self._reseed(v, good, gray, (left, right)[v])
+                if new is not None:
+                    if v == 0:
+                        st_l, lost_l = new, False
+                    else:
+                        st_r, lost_r = new, False
+                    self._one_lost[v] = 0
+                    self.reseeds += 1
+        uv_r = st_r.center
+        matched, mscore = None, float("nan")
+        if self.correspondence == "match" and not lost_l and not lost_r:
+            m = match_right(gray[0], gray[1], st_l, st_r.center, search=self.match_search)
+            if m is not None:
+                matched, mscore = m
+                if mscore >= self.min_match:
+                    uv_r = matched
+        raw_left = np.full(3, np.nan)
+        if not lost_l and not lost_r:
+            raw_left = self.camera.triangulate(st_l.center[None], uv_r[None])[0]
+            if not self._plausible(raw_left):
+                lost_l = lost_r = True
+                raw_left = np.full(3, np.nan)
+        self._since_p += 1
+        self._both_lost = self._both_lost + 1 if (lost_l and lost_r) else 0
+        conf = 0.0
+        cov6 = v_left = None
+        nan2 = np.full(2, np.nan)
+        both = not lost_l and not lost_r
+        self._recent[0].append(st_l.center if both else nan2)
+        self._recent[1].append(uv_r if both else nan2)
+        if self.pf is not None and self.adapt_noise and len(self._recent[0]) >= 12:
+            sig = [estimate_pixel_noise(np.array(q)) for q in self._recent]
+            self.pf.pixel_sigma = float(np.sqrt(0.5 * (sig[0] ** 2 + sig[1] ** 2)))
+        if self.pf is not None:
+            if not self.pf.initialised and (lost_l and lost_r):
+                p_left = np.full(3, np.nan)
+            else:
+                if self.pf.initialised:
+                    self.pf.predict(coast=lost_l != lost_r)
+                est = self.pf.update(None if lost_l else st_l.center,
+                                     None if lost_r else uv_r,
+                                     st_l.score, st_r.score)
+                reinit = reinit or est.reinit
+                p_left, conf, cov6, v_left = est.p_left, est.confidence, est.cov6, est.v_left
+        else:
+            p_left = raw_left
+            conf = 0.0 if not np.all(np.isfinite(raw_left)) else \
+                float(0.5 * (st_l.score + st_r.score))
+        if self._both_lost >= self.reinit_after:
+            self.started = False          # the caller runs `start` again on the next frames
+        p_robot = apply_transform(self.robot_T_left, p_left)
+        p_raw = apply_transform(self.robot_T_left, raw_left)
+        return StereoState(p_robot, p_raw, p_left, float(conf), st_l, st_r, lost_l, lost_r,
+                           True, epi, cov6, reinit, v_left,
+                           None if matched is None else np.asarray(matched), mscore)
+
+
+# --------------------------------------------------------------------------- whole recordings
+@dataclass
+class HandTrack:
+    """The hand's 3D track over a recording (robot frame, metres; NaN before the hand is found).
+
+    `states_left` / `states_right`: the per-view `TrackState` of each frame (None before the
+    trackers start, or when `keep_states=False`); their `weights` feed the posture stage."""
+
+    frame: np.ndarray                 # (N,) int
+    t: np.ndarray                     # (N,) s
+    p_robot: np.ndarray               # (N, 3) filtered (smoothed) or raw triangulation
+    confidence: np.ndarray            # (N,)
+    lost_left: np.ndarray             # (N,) bool
+    lost_right: np.ndarray            # (N,) bool
+    centers_left: np.ndarray          # (N, 2) px
+    centers_right: np.ndarray         # (N, 2) px
+    scores_left: np.ndarray | None = None
+    scores_right: np.ndarray | None = None
+    p_raw_robot: np.ndarray | None = None   # (N, 3) plain triangulation
+    right_measured: np.ndarray | None = None  # (N, 2) right point paired with the left centre
+    match_score: np.ndarray | None = None     # (N,) its NCC peak (NaN: centroid pairing)
+    states_left: list = field(default_factory=list)
+    states_right: list = field(default_factory=list)
+    raw: bool = False
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # added to p_robot
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    @property
+    def xyz(self) -> np.ndarray:
+        """(N, 3) the output positions (p_robot)."""
+        return self.p_robot
+
+    def write_csv(self, path: str | Path) -> None:
+        """`frame,t,x,y,z,confidence,lost_left,lost_right,lx,ly,rx,ry` (+ score_left,
+        score_right, raw_x, raw_y, raw_z, mrx, mry, match_score), atomically."""
+        from demograsp.io import write_csv
+
+        cols = {"frame": self.frame.astype(int), "t": self.t,
+                "x": self.p_robot[:, 0], "y": self.p_robot[:, 1], "z": self.p_robot[:, 2],
+                "confidence": self.confidence,
+                "lost_left": self.lost_left.astype(int), "lost_right": self.lost_right.astype(int),
+                "lx": self.centers_left[:, 0], "ly": self.centers_left[:, 1],
+                "rx": self.centers_right[:, 0], "ry": self.centers_right[:, 1]}
+        if self.scores_left is not None and self.scores_right is not None:
+            cols["score_left"] = self.scores_left
+            cols["score_right"] = self.scores_right
+        if self.p_raw_robot is not None:
+            cols.update(raw_x=self.p_raw_robot[:, 0], raw_y=self.p_raw_robot[:, 1],
+                        raw_z=self.p_raw_robot[:, 2])
+        if self.right_measured is not None:
+            cols.update(mrx=self.right_measured[:, 0], mry=self.right_measured[:, 1])
+        if self.match_score is not None:
+            cols["match_score"] = self.match_score
+        write_csv(path, cols)
+
+    @classmethod
+    def read_csv(cls, path: str | Path) -> "HandTrack":
+        """Read a track written by `write_csv` (extra columns optional)."""
+        from demograsp.io import read_csv
+
+        c = read_csv(path, CSV_COLUMNS)
+        f = lambda k: np.asarray(c[k], float)  # noqa: E731
+        raw = np.c_[f("raw_x"), f("raw_y"), f("raw_z")] if "raw_x" in c else None
+        return cls(frame=np.asarray(c["frame"], int), t=f("t"),
+                   p_robot=np.c_[f("x"), f("y"), f("z")], confidence=f("confidence"),
+                   lost_left=f("lost_left") > 0.5, lost_right=f("lost_right") > 0.5,
+                   centers_left=np.c_[f("lx"), f("ly")], centers_right=np.c_[f("rx"), f("ry")],
+                   scores_left=f("score_left") if "score_left" in c else None,
+                   scores_right=f("score_right") if "score_right" in c else None,
+                   p_raw_robot=raw,
+                   right_measured=np.c_[f("mrx"), f("mry")] if "mrx" in c else None,
+                   match_score=f("match_score") if "match_score" in c else None)
+
+    def with_offset(self, offset: np.ndarray) -> "HandTrack":
+        """A copy with `offset` (robot frame, m) added to every output point: e.g. the
+        blob-centre-to-palm-centre offset measured by `estimate_offset` on studio truth."""
+        import copy
+
+        out = copy.copy(self)
+        out.offset = self.offset + np.asarray(offset, float).reshape(3)
+        out.p_robot = self.p_robot + np.asarray(offset, float).reshape(3)
+        return out
+
+
+def estimate_offset(track: HandTrack, truth_xyz: np.ndarray, valid: np.ndarray | None = None
+                    ) -> np.ndarray:
+    """Median (robust) constant offset truth - track over frames where both are known."""
+    d = np.asarray(truth_xyz, float) - track.p_robot
+    ok = np.all(np.isfinite(d), axis=1)
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    if not ok.any():
+        return np.zeros(3)
+    return np.median(d[ok], axis=0)
+
+
+def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right: np.ndarray,
+                   scores_left: np.ndarray, scores_right: np.ndarray, lost_left: np.ndarray,
+                   lost_right: np.ndarray, fps: float, robot_T_left: np.ndarray | None = None,
+                   pixel_sigma: float | str = "auto", smooth: bool = True,
+                   restarts: np.ndarray | None = None, **filter_kw
+                   ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Run the 3D particle filter over recorded per-view centres (offline).
+
+    The 2D trackers do not depend on the filter, so a recording is tracked once and filtered
+    afterwards: `pixel_sigma="auto"` measures each view's centre noise first
+    (`estimate_pixel_noise`); `smooth` adds the RTS backward pass. Frames with both views lost
+    are predicted only; frames before the first tracked one stay NaN; `restarts` (T,) bool
+    marks frames where the trackers were re-initialised (the filter restarts there too).
+    Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used).
+    """
+    cl = np.asarray(centers_left, float)
+    cr = np.asarray(centers_right, float)
+    ll = np.asarray(lost_left, bool) | ~np.all(np.isfinite(cl), axis=1)
+    lr = np.asarray(lost_right, bool) | ~np.all(np.isfinite(cr), axis=1)
+    n = len(cl)
+    T = np.eye(4) if robot_T_left is None else np.asarray(robot_T_left, float)
+    if pixel_sigma == "auto":
+        both = ~ll & ~lr
+        sig_l = estimate_pixel_noise(cl, both)
+        sig_r = estimate_pixel_noise(cr, both)
+        sigma = float(np.sqrt(0.5 * (sig_l ** 2 + sig_r ** 2)))
+        sigma = max(sigma, 0.5)      # sharper likelihoods starve 1500 particles
+    else:
+        sigma = float(pixel_sigma)
+    kw = {"dt": 1.0 / float(fps)}
+    kw.update(filter_kw)
+    kw["pixel_sigma"] = sigma
+    pf = ParticleFilter3D(camera, **kw)
+    means = np.full((n, 6), np.nan)
+    covs = np.full((n, 6, 6), np.nan)
+    conf = np.zeros(n)
+    breaks = np.zeros(n, bool)
+    rs = np.zeros(n, bool) if restarts is None else np.asarray(restarts, bool)
+    for i in range(n):
+        if rs[i] and pf.initialised:
+            pf = ParticleFilter3D(camera, **kw)
+        if not pf.initialised and ll[i] and lr[i]:
+            continue
+        if pf.initialised:
+            pf.predict(coast=bool(ll[i]) != bool(lr[i]))
+        est = pf.update(None if ll[i] else cl[i], None if lr[i] else cr[i],
+                        float(scores_left[i]), float(scores_right[i]))
+        means[i] = np.r_[est.p_left, est.v_left]
+        covs[i] = est.cov6
+        conf[i] = est.confidence
+        breaks[i] = est.reinit
+    if smooth:
+        ok = np.all(np.isfinite(means), axis=1)
+        idx = np.flatnonzero(ok)
+        cuts = np.flatnonzero((np.diff(idx) > 1) | breaks[idx[1:]]) + 1 if idx.size else []
+        for seg in (np.split(idx, cuts) if idx.size else []):
+            if len(seg) >= 2:
+                means[seg], covs[seg] = rts_smooth(means[seg], covs[seg], 1.0 / float(fps),
+                                                   pf.accel_sigma,
+                                                   velocity_tau=pf.velocity_tau)
+    p_robot = apply_transform(T, means[:, :3])
+    return p_robot, conf, {"pixel_sigma": sigma, "restarts": int(breaks.sum())}
+
+
+def track_recording(path: str | Path, features: str = "color+texture", raw: bool = False,
+                    progress: bool = True, smooth: bool = True, keep_states: bool = True,
+                    init_frames: int = 5, max_frames: int | None = None,
+                    pixel_sigma: float | str = "auto", filter_kw: dict | None = None,
+                    init: str = "skin", **kw) -> HandTrack:
+    """Track the hand through a recording folder (Recording.open) -> HandTrack.
+
+    Both views are tracked first (two EM-shift trackers, skin initialisation with the epipolar
+    check); `raw=True` outputs their plain triangulation; otherwise the particle filter runs
+    over the recorded centres (`filter_centres`: pixel noise measured from the data when
+    `pixel_sigma="auto"`, RTS-smoothed backwards when `smooth`, since the future is known
+    offline). `init_frames`: how many recent frames skin initialisation compares to find the
+    moving hand. `init="truth"` (studio recordings only) starts both trackers from the true
+    hand-mask ellipses of truth/frames.csv instead of skin detection: it separates the 3D
+    stage's accuracy from initialisation failures in benchmarks. Other keywords go to
+    `StereoHandTracker`.
+    """
+    from demograsp.recording import Recording
+
+    rec = Recording.open(path)
+    if init not in ("skin", "truth"):
+        raise ValueError(f"init must be 'skin' or 'truth', not {init!r}")
+    given = _truth_ellipses(rec) if init == "truth" else None
+    n = rec.n_frames if max_frames is None else min(rec.n_frames, int(max_frames))
+    if n <= 0:
+        raise RecordingError("recording has no frames", path)
+    tracker = StereoHandTracker(rec.camera, rec.robot_T_left, features=features, filter=False,
+                                fps=rec.fps, **kw)
+    Praw = np.full((n, 3), np.nan)
+    conf_raw = np.zeros(n)
+    lost_l = np.ones(n, bool)
+    lost_r = np.ones(n, bool)
+    cl = np.full((n, 2), np.nan)
+    cr = np.full((n, 2), np.nan)
+    mr = np.full((n, 2), np.nan)
+    ms = np.full(n, np.nan)
+    sl = np.zeros(n)
+    sr = np.zeros(n)
+    restarts = np.zeros(n, bool)
+    states_l: list = [None] * n
+    states_r: list = [None] * n
+    recent_l: deque = deque(maxlen=max(1, int(init_frames)))
+    recent_r: deque = deque(maxlen=max(1, int(init_frames)))
+    bar = _progress(n, progress, str(path))
+    for i, _t, left, right in rec.frames():
+        if i >= n:
+            break
+        recent_l.append(left)
+        recent_r.append(right)
+        if not tracker.started:
+            if given is not None:
+                if not given[2][i]:
+                    bar(i + 1)
+                    continue
+                st = tracker.start(list(recent_l), list(recent_r), given[0][i], given[1][i])
+            else:
+                st = tracker.start(list(recent_l), list(recent_r))
+            restarts[i] = st.started
+        else:
+            st = tracker.update(left, right)
+        if st.started:
+            Praw[i], conf_raw[i] = st.p_raw_robot, st.confidence
+            lost_l[i], lost_r[i] = st.lost_left, st.lost_right
+            cl[i], cr[i] = st.left.center, st.right.center
+            sl[i], sr[i] = st.left.score, st.right.score
+            ms[i] = st.match_score
+            use = st.match_right is not None and st.match_score >= tracker.min_match
+            mr[i] = st.match_right if use else st.right.center
+            if keep_states:
+                states_l[i], states_r[i] = st.left, st.right
+        bar(i + 1)
+    bar(None)
+    if raw:
+        P, conf = Praw.copy(), conf_raw
+    else:
+        P, conf, _info = filter_centres(rec.camera, cl, mr, sl, sr, lost_l, lost_r, rec.fps,
+                                        rec.robot_T_left, pixel_sigma=pixel_sigma,
+                                        smooth=smooth, restarts=restarts,
+                                        **(filter_kw or {}))
+    return HandTrack(frame=np.arange(n), t=np.arange(n) / rec.fps, p_robot=P,
+                     confidence=conf, lost_left=lost_l, lost_right=lost_r, centers_left=cl,
+                     centers_right=cr, scores_left=sl, scores_right=sr, p_raw_robot=Praw,
+                     right_measured=mr, match_score=ms, states_left=states_l if keep_states else [],
+                     states_right=states_r if keep_states else [], raw=raw)
+
+
+def _truth_ellipses(rec) -> tuple[list, list, np.ndarray]:
+    """Per-frame (centre, cov) of the true hand masks of a studio recording, both views."""
+    from demograsp.errors import RecordingError as _RE
+
+    f = rec.truth().frames
+    need = [f"{v}_{k}" for v in "lr" for k in ("mx", "my", "cov_xx", "cov_xy", "cov_yy")]
+    missing = [k for k in need if k not in f]
+    if missing:
+        raise _RE(f"truth/frames.csv lacks {', '.join(missing)} (needed by init='truth')",
+                  rec.path)
+    out = []
+    for v in "lr":
+        c = np.c_[f[f"{v}_mx"], f[f"{v}_my"]].astype(float)
+        cov = np.stack([np.c_[f[f"{v}_cov_xx"], f[f"{v}_cov_xy"]],
+                        np.c_[f[f"{v}_cov_xy"], f[f"{v}_cov_yy"]]], axis=1).astype(float)
+        out.append([(c[i], cov[i]) for i in range(len(c))])
+    ok = np.array([np.all(np.isfinite(a[0])) and np.all(np.isfinite(b[0])) and
+                   np.all(np.isfinite(a[1])) and np.all(np.isfinite(b[1]))
+                   for a, b in zip(*out)])
+    return out[0], out[1], ok
+
+
+def _progress(n: int, enabled: bool, name: str):
+    """A tqdm bar on stderr when enabled (and stderr is a terminal or enabled explicitly)."""
+    if not enabled:
+        return lambda i: None
+    try:
+        from tqdm import tqdm
+    except ImportError:          # pragma: no cover - tqdm is a dependency
+        return lambda i: None
+    bar = tqdm(total=n, desc=f"track {Path(name).name}", unit="pair", file=sys.stderr,
+               leave=False)
+    state = {"k": 0}
+
+    def update(i):
+        if i is None:
+            bar.close()
+            return
+        bar.update(i - state["k"])
+        state["k"] = i
+    return update

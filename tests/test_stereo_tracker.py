@@ -1,0 +1,269 @@
+"""StereoHandTracker / track_recording / HandTrack on a rendered stereo scene with known truth:
+a shaded skin-coloured ball following the real DFKI hand path, ~1 m from a virtual stereo pair
+(the silhouette of a sphere, rendered by ray casting in each camera)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from demograsp.geometry.camera import StereoCamera
+from demograsp.geometry.transforms import apply_transform, make_transform
+from demograsp.io import read_csv
+from demograsp.recording import RecordingWriter
+from demograsp.tracking.procedural import SKIN_BGR, grey_background
+from demograsp.tracking.stereo import (CSV_COLUMNS, HandTrack, StereoHandTracker,
+                                       epipolar_distance, estimate_offset, track_recording)
+from test_stereo_filter import load_mocap
+
+RADIUS = 0.045
+
+
+def render_ball(cam: StereoCamera, p_left: np.ndarray, view: str, bg: np.ndarray,
+                rng: np.random.Generator, radius: float = RADIUS) -> np.ndarray:
+    """Ray-cast a Lambert-shaded skin-coloured sphere (centre p_left, left camera frame)."""
+    K = cam.K1 if view == "left" else cam.K2
+    c = p_left if view == "left" else cam.left_to_right(p_left)[0]
+    img = bg.copy()
+    H, W = img.shape[:2]
+    uv = K @ c
+    uv = uv[:2] / uv[2]
+    r = K[0, 0] * radius / c[2] * 1.3 + 3
+    x0, x1 = int(max(uv[0] - r, 0)), int(min(uv[0] + r + 1, W))
+    y0, y1 = int(max(uv[1] - r, 0)), int(min(uv[1] + r + 1, H))
+    if x1 <= x0 or y1 <= y0:
+        return img
+    yy, xx = np.mgrid[y0:y1, x0:x1].astype(float)
+    d = np.stack([(xx - K[0, 2]) / K[0, 0], (yy - K[1, 2]) / K[1, 1], np.ones_like(xx)], -1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    b = d @ c
+    disc = b * b - (c @ c - radius ** 2)
+    hit = disc > 0
+    n = (d * (b - np.sqrt(np.maximum(disc, 0)))[..., None] - c) / radius
+    light = np.array([0.3, -0.5, -0.8]) / np.linalg.norm([0.3, -0.5, -0.8])
+    shade = np.clip(0.55 + 0.45 * (n @ light), 0, 1)
+    col = np.asarray(SKIN_BGR, float) * shade[..., None] + rng.normal(0, 2, hit.shape + (3,))
+    img[y0:y1, x0:x1][hit] = np.clip(col[hit], 0, 255).astype(np.uint8)
+    return img
+
+
+def ball_path(n: int) -> np.ndarray:
+    p = load_mocap()[::4][:n]
+    p = p - p.mean(0)
+    return p[:, [1, 2, 0]] * np.array([1.0, -1.0, 1.0]) + np.array([0.0, 0.05, 1.0])
+
+
+@pytest.fixture(scope="module")
+def scene():
+    size = (320, 240)
+    cam = StereoCamera.ideal(size, 60.0, 0.10)
+    rng = np.random.default_rng(0)
+    bg = grey_background(size[1], size[0], rng)
+    path = ball_path(80)
+    frames = [(render_ball(cam, p, "left", bg, rng), render_ball(cam, p, "right", bg, rng))
+              for p in path]
+    return cam, path, frames, bg
+
+
+def run(tracker, frames):
+    out = []
+    for left, right in frames:
+        out.append(tracker.start(left, right) if not tracker.started
+                   else tracker.update(left, right))
+    return out
+
+
+def test_epipolar_distance(scene):
+    cam = StereoCamera.ideal((640, 480), 60.0, 0.12)
+    rng = np.random.default_rng()
+    p = rng.uniform([-0.3, -0.2, 0.5], [0.3, 0.2, 2.0], (40, 3))
+    ul, ur = cam.project(p, "left"), cam.project(p, "right")
+    assert np.all(epipolar_distance(cam, ul, ur) < 1e-6)
+    dy = rng.uniform(-30, 30, 40)
+    np.testing.assert_allclose(epipolar_distance(cam, ul, ur + np.c_[np.zeros(40), dy]),
+                               np.abs(dy), atol=1e-6)
+
+
+@pytest.mark.parametrize("use_filter", [False, True])
+def test_tracks_the_ball_in_3d(scene, use_filter):
+    cam, path, frames, _ = scene
+    T = make_transform(np.eye(3), [0.1, -0.2, 0.5])
+    states = run(StereoHandTracker(cam, T, filter=use_filter, seed=0), frames)
+    assert states[0].started
+    p = np.array([s.p_robot for s in states])
+    err = np.linalg.norm(p - apply_transform(T, path), axis=1)
+    assert np.sqrt(np.mean(err ** 2)) < 0.015 and err.max() < 0.04
+    assert not any(s.lost_left or s.lost_right for s in states)
+    assert all(s.epipolar_px < 3.0 for s in states)
+    conf = np.array([s.confidence for s in states])
+    assert np.all((conf > 0) & (conf <= 1))
+
+
+def test_start_refuses_epipolar_inconsistent_views(scene):
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng(1)
+    shifted = path[0] + np.array([0.0, 0.12, 0.0])       # right view sees it 12 cm lower
+    right = render_ball(cam, shifted, "right", bg, rng)
+    tr = StereoHandTracker(cam, epipolar_tol=8.0)
+    st = tr.start(frames[0][0], right)
+    assert not st.started and not tr.started
+    assert "epipolar" in tr.last_rejection
+    st = tr.start(frames[0][0], bg.copy())
+    assert not st.started and "no skin blob in right" in tr.last_rejection
+    assert tr.start(*frames[0]).started
+
+
+def test_occluded_view_is_lost_and_the_filter_goes_on(scene):
+    cam, path, frames, bg = scene
+    occl = [(l, bg.copy() if 40 <= k < 48 else r) for k, (l, r) in enumerate(frames)]
+    states = run(StereoHandTracker(cam, filter=True, seed=0), occl)
+    lost_r = np.array([s.lost_right for s in states])
+    assert lost_r[41:48].all() and not lost_r[:40].any()
+    assert not any(s.lost_left for s in states)
+    p = np.array([s.p_left for s in states])
+    assert np.all(np.isfinite(p))
+    err = np.linalg.norm(p - path, axis=1)
+    assert err[40:48].max() < 0.08
+    assert np.nanmean([s.confidence for s in states[41:48]]) < \
+        np.nanmean([s.confidence for s in states[30:40]])
+    assert np.isnan(states[44].p_raw_robot).all()
+    # the right tracker re-acquires the ball once it is back
+    assert not lost_r[-10:].any()
+    assert np.sqrt(np.mean(err[-10:] ** 2)) < 0.02
+
+
+def test_track_recording_csv_round_trip(scene, tmp_path):
+    cam, path, frames, _ = scene
+    robot_T_left = make_transform(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float),
+                                  [-0.1, 0.05, 0.8])
+    out = tmp_path / "rec"
+    with RecordingWriter(out, cam, 25.0, robot_T_left, video="png") as w:
+        for left, right in frames[:40]:
+            w.add(left, right)
+    truth = apply_transform(robot_T_left, path[:40])
+    tracks = {}
+    for raw in (True, False):
+        tr = track_recording(out, raw=raw, progress=False)
+        assert len(tr) == 40 and tr.raw == raw
+        err = np.linalg.norm(tr.p_robot - truth, axis=1)
+        assert np.sqrt(np.mean(err ** 2)) < 0.015
+        assert len(tr.states_left) == 40 and tr.states_left[5].weights.dtype == np.float32
+        tracks[raw] = tr
+    # raw and filtered come from the same 2D tracking
+    np.testing.assert_allclose(tracks[True].centers_left, tracks[False].centers_left)
+    csv = tmp_path / "track.csv"
+    tracks[False].write_csv(csv)
+    cols = read_csv(csv, CSV_COLUMNS)
+    assert list(cols)[:len(CSV_COLUMNS)] == list(CSV_COLUMNS)
+    back = HandTrack.read_csv(csv)
+    np.testing.assert_allclose(back.p_robot, tracks[False].p_robot, rtol=1e-12)
+    np.testing.assert_array_equal(back.lost_right, tracks[False].lost_right)
+    np.testing.assert_allclose(back.centers_right, tracks[False].centers_right)
+    np.testing.assert_allclose(back.p_raw_robot, tracks[False].p_raw_robot)
+    # a constant offset (e.g. blob centre -> palm centre) is measured and applied
+    off = estimate_offset(tracks[False], truth + [0.0, 0.0, 0.03])
+    assert off[2] == pytest.approx(0.03, abs=0.01)
+    shifted = tracks[False].with_offset(off)
+    assert np.allclose(shifted.p_robot - tracks[False].p_robot, off)
+
+
+def _state_at(center, cov, shape):
+    from demograsp.tracking.emshift import TrackState, ellipse_box
+
+    box = ellipse_box(center, cov, 2.5, shape)
+    w = np.ones((box[3] - box[1], box[2] - box[0]), np.float32)
+    return TrackState(center=np.asarray(center, float), cov=np.asarray(cov, float), weights=w,
+                      region=box, iterations=1, score=1.0, lost=False)
+
+
+def test_match_region_recovers_a_subpixel_shift():
+    """A textured patch shifted by a known sub-pixel disparity is found to ~0.1 px."""
+    import cv2
+
+    from demograsp.tracking.stereo import match_region, match_right
+
+    rng = np.random.default_rng()
+    for _ in range(5):
+        base = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 2.0)
+        shift = rng.uniform(-30, -5), rng.uniform(-1.5, 1.5)
+        M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+        right = cv2.warpAffine(base, M, (320, 240), flags=cv2.INTER_CUBIC,
+                               borderMode=cv2.BORDER_REFLECT)
+        left8, right8 = base.astype(np.uint8), np.clip(right, 0, 255).astype(np.uint8)
+        c = np.array([160.0 + rng.uniform(-20, 20), 120.0 + rng.uniform(-10, 10)])
+        st = _state_at(c, np.diag([120.0, 90.0]), left8.shape)
+        found, score = match_region(left8, right8, st, (c[0] - 40, c[1] - 4, c[0], c[1] + 4))
+        assert score > 0.9
+        np.testing.assert_allclose(found - c, shift, atol=0.2)
+        guess = c + np.array(shift) + np.array([rng.uniform(-5, 5), rng.uniform(-1, 1)])
+        found2, _ = match_right(left8, right8, st, guess, search=12, search_y=4)
+        np.testing.assert_allclose(found2 - c, shift, atol=0.2)
+
+
+def test_epipolar_box_spans_the_depth_range():
+    from demograsp.tracking.stereo import epipolar_box
+
+    cam = StereoCamera.ideal((640, 480), 60.0, 0.1)
+    p = np.array([[0.05, 0.02, 1.0]])
+    uv_l, uv_r = cam.project(p, "left")[0], cam.project(p, "right")[0]
+    x0, y0, x1, y1 = epipolar_box(cam, uv_l, "left", (0.5, 2.0))
+    assert x0 < uv_r[0] < x1 and y0 < uv_r[1] < y1
+    assert y1 - y0 < 10                                  # rectified: a horizontal band
+    far = cam.project(p * 2.0, "right")[0]               # same ray, 2 m
+    near = cam.project(p * 0.5, "right")[0]
+    assert x0 <= min(far[0], near[0]) + 5 and x1 >= max(far[0], near[0]) - 5
+    bx0, by0, bx1, by1 = epipolar_box(cam, uv_r, "right", (0.5, 2.0))
+    assert bx0 < uv_l[0] < bx1 and by0 < uv_l[1] < by1
+
+
+def test_lost_view_is_reseeded_from_the_other(scene):
+    """A second, static ball appears in both views and the right tracker is forced onto it:
+    the two centres break the epipolar constraint, the right view is dropped (it disagrees
+    with the filter) and re-seeded from the left view's hand region along the epipolar line."""
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng(2)
+    other = np.array([0.25, 0.2, 1.1])
+    tr = StereoHandTracker(cam, filter=True, seed=0)
+    run(tr, frames[:20])
+    both = []
+    for k in range(20, 50):
+        left = render_ball(cam, other, "left", frames[k][0], rng)
+        right = render_ball(cam, other, "right", frames[k][1], rng)
+        both.append((left, right))
+    rt = tr.right_tracker
+    rt.state_.center = cam.project(other[None], "right")[0]
+    if getattr(rt.state_, "em_center", None) is not None:
+        rt.state_.em_center = rt.state_.center.copy()
+    rt.velocity_ = np.zeros(2)
+    states = run(tr, both)
+    assert tr.reseeds >= 1
+    assert states[0].lost_right                      # dropped as inconsistent
+    err = np.linalg.norm(np.array([s.right.center for s in states[-10:]])
+                         - cam.project(path[40:50], "right"), axis=1)
+    assert np.all(err < 4.0)
+    assert not any(s.lost_right for s in states[-10:])
+
+
+def test_implausible_3d_jump_is_reported_lost_then_believed(scene):
+    """Both trackers jumping together to an object 50 cm away (consistent in stereo, so no
+    epipolar check can see it) is flagged lost rather than reported as a 50 cm move in a
+    frame or two; once a hand could have got there at `max_speed`, the new place is believed."""
+    cam, path, frames, bg = scene
+    shift = np.array([0.4, 0.0, 0.3])
+    firsts = {}
+    for max_speed in (3.0, np.inf):
+        rng = np.random.default_rng(3)
+        tr = StereoHandTracker(cam, filter=False, max_speed=max_speed)
+        run(tr, frames[:30])
+        far = [(render_ball(cam, p + shift, "left", bg, rng),
+                render_ball(cam, p + shift, "right", bg, rng)) for p in path[30:50]]
+        states = run(tr, far)
+        got = np.array([s.p_raw_robot for s in states])
+        moved = np.linalg.norm(got - path[30:50], axis=1)
+        ok = np.flatnonzero(np.isfinite(moved))
+        assert ok.size and np.all(np.abs(moved[ok] - 0.5) < 0.07)   # only the new place
+        assert not states[-1].lost_left and not states[-1].lost_right
+        firsts[max_speed] = int(ok[0])
+    # 0.5 m at 3 m/s takes (0.5 - 0.05) / 0.12 ~ 4 frame periods since the last accepted
+    # point (frame 29); without the gate it is believed as soon as the trackers find it
+    assert firsts[np.inf] <= 1 and 3 <= firsts[3.0] <= 5
