@@ -51,3 +51,25 @@ def test_record_cli_and_calibration_mismatch(tmp_path, capsys):
     assert rc == 2 and "64x48" in capsys.readouterr().err
     assert not (tmp_path / "o2").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".o2")]
+
+
+def test_live_tracking_of_a_replayed_studio_recording(tmp_path):
+    """A studio recording replayed as two cameras: the online tracker follows the hand."""
+    from demograsp.live import track_stream
+    from demograsp.synth.studio import render_recording
+
+    rec_path = render_recording(tmp_path / "rec", object="box", demos=1, seed=5,
+                                size=(320, 240), progress=False)
+    rec = Recording.open(rec_path)
+    stereo = open_stereo(rec_path / "left.mp4", rec_path / "right.mp4", fps=rec.fps)
+    cols = track_stream(stereo, rec.camera, rec.robot_T_left, progress=False)
+    truth = rec.truth().frames
+    n = len(cols["frame"])
+    assert n == rec.n_frames
+    est = np.c_[cols["x"], cols["y"], cols["z"]]
+    gt = np.c_[truth["x"], truth["y"], truth["z"]][:n]
+    vis = (truth["visible_left"][:n] > 0) & (truth["visible_right"][:n] > 0)
+    ok = vis & np.all(np.isfinite(est), axis=1)
+    assert ok.sum() > 0.8 * vis.sum()
+    err = np.linalg.norm(est[ok] - gt[ok], axis=1)
+    assert np.median(err) < 0.05, np.median(err)

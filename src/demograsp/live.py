@@ -147,3 +147,56 @@ def record(out: str | Path, stereo: StereoSource, camera: StereoCamera,
             len(audio)).astype(np.float32) * (audio == 0), mic.sr)
     writer.meta["capture_seconds"] = None if t0 is None else round(time.monotonic() - t0, 3)
     return writer.close()
+
+
+def track_stream(stereo: StereoSource, camera: StereoCamera,
+                 robot_T_left: np.ndarray | None = None, features: str = "color+texture",
+                 init_frames: int = 5, max_frames: int | None = None,
+                 on_state=None, progress: bool = True) -> dict[str, np.ndarray]:
+    """Track the hand online (causal particle filter) from any stereo source — live cameras or
+    a replayed recording — with the same `StereoHandTracker` the offline path uses.
+
+    `on_state(index, t, StereoState)` is called per frame (e.g. to print or drive a robot).
+    Returns the columns of the track CSV (`frame,t,x,y,z,confidence,lost_left,lost_right,lx,ly,
+    rx,ry`)."""
+    from collections import deque
+
+    from tqdm import tqdm
+
+    from demograsp.tracking.stereo import StereoHandTracker
+
+    tracker = StereoHandTracker(camera, robot_T_left, features=features, filter=True,
+                                fps=stereo.fps)
+    rows: dict[str, list] = {k: [] for k in ("frame", "t", "x", "y", "z", "confidence",
+                                             "lost_left", "lost_right", "lx", "ly", "rx", "ry")}
+    recent_l: deque = deque(maxlen=max(1, init_frames))
+    recent_r: deque = deque(maxlen=max(1, init_frames))
+    bar = tqdm(total=max_frames or stereo.count, desc="live tracking", unit="pair",
+               disable=not progress)
+    try:
+        for i, t, left, right in stereo:
+            if max_frames is not None and i >= max_frames:
+                break
+            if i == 0:
+                camera.check_image_size(left.shape[1], left.shape[0], stereo.left.name)
+            recent_l.append(left)
+            recent_r.append(right)
+            st = (tracker.update(left, right) if tracker.started
+                  else tracker.start(list(recent_l), list(recent_r)))
+            p = st.p_robot if st.started else np.full(3, np.nan)
+            cl = st.left.center if st.started and st.left is not None else (np.nan, np.nan)
+            cr = st.right.center if st.started and st.right is not None else (np.nan, np.nan)
+            for k, v in zip(rows, (i, t, p[0], p[1], p[2], st.confidence, st.lost_left,
+                                   st.lost_right, cl[0], cl[1], cr[0], cr[1])):
+                rows[k].append(v)
+            if on_state is not None:
+                on_state(i, t, st)
+            bar.update(1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bar.close()
+    out = {k: np.asarray(v) for k, v in rows.items()}
+    for k in ("lost_left", "lost_right"):
+        out[k] = out[k].astype(int)
+    return out

@@ -1,0 +1,60 @@
+"""`demograsp live`: track the hand in 3D from two cameras as they film (or a replay)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("live", help="track the hand in 3D live from two cameras",
+                       description="Online stereo hand tracking (EM-shift trackers + causal "
+                       "particle filter) from two cameras, or two videos/image folders replayed "
+                       "as cameras. Prints the hand's position in the robot frame.")
+    p.add_argument("--left", required=True, help="left camera index, video file or folder")
+    p.add_argument("--right", required=True, help="right camera index, video file or folder")
+    p.add_argument("--calibration", type=Path, required=True)
+    p.add_argument("--robot-T-left", type=Path, default=None,
+                   help="JSON file with the 4x4 robot_T_left (default: identity)")
+    p.add_argument("--fps", type=float, default=25.0)
+    p.add_argument("--frames", type=int, default=None, help="stop after this many pairs")
+    p.add_argument("--features", choices=("color", "color+texture"), default="color+texture")
+    p.add_argument("--out", type=Path, default=None, help="write the track CSV here")
+    p.add_argument("--every", type=int, default=25, help="print every N-th frame")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from demograsp.errors import DemograspError
+    from demograsp.geometry.camera import StereoCamera
+    from demograsp.io import write_csv
+    from demograsp.live import track_stream
+    from demograsp.recording import open_stereo
+
+    camera = StereoCamera.load(args.calibration)
+    robot_T_left = None
+    if args.robot_T_left is not None:
+        try:
+            robot_T_left = np.asarray(json.loads(args.robot_T_left.read_text()), float)
+        except (OSError, json.JSONDecodeError, ValueError) as exc:
+            raise DemograspError(f"cannot read a 4x4 matrix ({exc})", args.robot_T_left) from None
+    stereo = open_stereo(args.left, args.right, fps=args.fps)
+
+    def show(i, t, st):
+        if i % max(1, args.every) == 0:
+            if st.started and np.all(np.isfinite(st.p_robot)):
+                x, y, z = st.p_robot
+                print(f"{t:7.2f} s  hand at x={x:+.3f} y={y:+.3f} z={z:+.3f} m  "
+                      f"conf={st.confidence:.2f}", flush=True)
+            else:
+                print(f"{t:7.2f} s  searching for the hand", flush=True)
+
+    cols = track_stream(stereo, camera, robot_T_left, features=args.features,
+                        max_frames=args.frames, on_state=show, progress=False)
+    if args.out is not None:
+        write_csv(args.out, cols)
+        print(f"wrote {args.out}")
+    return 0
