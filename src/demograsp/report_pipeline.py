@@ -117,10 +117,13 @@ def write_pipeline_report(result, recordings: Sequence[Path], title: str = "demo
                    "right grasp"], rows)
 
     # Fig. 4: colour vs colour+texture over wood
-    fig4 = _tracking_figure(recordings)
-    if fig4 is not None:
+    figs = _tracking_figure(recordings)
+    if figs is not None:
         rep.heading("Fig. 4 — colour vs colour+texture tracking over wood")
-        rep.figure(fig4, "Top: colour-only histogram; bottom: colour + LBP texture, same frames.")
+        rep.figure(figs[0], "Top: colour-only (hue x saturation) histogram; bottom: colour + "
+                            "LBP texture, same frames, same start.")
+        rep.figure(figs[1], "The colour+texture tracker's step-2 weight images of the hand "
+                            "region (Fig. 5, middle column).")
 
     fig5 = posture_figure(rec_dirs, demo_files)
     if fig5 is not None:
@@ -154,15 +157,20 @@ def write_pipeline_report(result, recordings: Sequence[Path], title: str = "demo
     return rep.write(out / "report.html")
 
 
-def _tracking_figure(recordings: Sequence[Path]) -> bytes | None:
-    try:
-        from demograsp.tracking.figures import tracking_comparison_figure
-    except ImportError:
-        return None
+def _tracking_figure(recordings: Sequence[Path]) -> tuple[bytes, bytes] | None:
+    """Figs. 4 and 5 (middle column) of the tracker on the first seconds of a recording."""
+    from demograsp.recording import Recording
+    from demograsp.tracking.figures import make_figures
+
+    rec = Recording.open(recordings[0])
+    start, n = 0, 100
+    if rec.has_truth:                # the first demonstration: the hand crosses the table
+        d = rec.truth().demos
+        start = int(round(float(d["start_s"][0]) * rec.fps))
+        n = int(round((float(d["stop_s"][0]) - float(d["start_s"][0])) * rec.fps)) + 10
     with tempfile.TemporaryDirectory() as d:
-        png = Path(d) / "fig4.png"
-        tracking_comparison_figure(recordings[0], png)
-        return png.read_bytes() if png.is_file() else None
+        fig4, fig5 = make_figures(str(recordings[0]), d, n_frames=n, n_show=3, start=start)
+        return fig4.read_bytes(), fig5.read_bytes()
 
 
 def _skill_figure(path: Path) -> bytes | None:
