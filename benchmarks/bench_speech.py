@@ -1,0 +1,246 @@
+"""Benchmark: spoken start/stop detection on studio-like tracks (issue 5).
+
+Tracks of 60 s: 4 demonstrations ("start" … 3–6 s … "stop"), distractor words before and
+between them (always "star", "top", "stark" among them, plus other bundled words and real
+recorded words), pink noise at each SNR. Real "stop" recordings (Speech Commands, CC BY 4.0,
+`tests/data/speech_commands`) are mixed in as stop words of the held-out speakers.
+
+Held-out evaluation: voices and real speakers are split into 4 folds; for each fold the
+classifier is trained on the other folds' voices/speakers only and tested on this fold's (no
+voice or speaker is ever both trained on and tested on). The pocketsphinx grammar back-end needs
+no training and runs on the same tracks. A hit = the right word within ±0.25 s of its onset.
+
+    python benchmarks/bench_speech.py [--quick] [--json OUT] [--methods classifier,sphinx]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from demograsp import speech as S
+from demograsp.synth.audio import bundled_clips, compose_speech_track, voices as tts_voices
+
+ROOT = Path(__file__).resolve().parents[1]
+REAL = ROOT / "tests" / "data" / "speech_commands"
+TOL_S = 0.25
+SIMILAR = ("star", "top", "stark")
+
+
+def folds(real: dict) -> list[list[str]]:
+    """4 groups of voices: two TTS voices (one flite, one espeak) + a quarter of the real
+    speakers (dealt round-robin so every fold has real "stop" speakers)."""
+    flite = [v for v in tts_voices() if v.startswith("flite")]
+    espeak = [v for v in tts_voices() if v.startswith("espeak")]
+    groups = [[f, e] for f, e in zip(flite, espeak)]
+    stop_spk = sorted({v for v, w in real if w == "stop"})
+    other_spk = sorted({v for v, _ in real} - set(stop_spk))
+    for i, v in enumerate(stop_spk + other_spk):
+        groups[i % len(groups)].append(v)
+    return groups
+
+
+def make_track(rng: np.random.Generator, words: list[str], snr_db, library, voices):
+    """One 60 s track: events (onset, word) and the rendered audio with its truth."""
+    events, t = [], 0.8
+    others = [w for w in words if w not in ("start", "stop")]
+    similar = list(SIMILAR)
+    rng.shuffle(similar)
+    for k in range(4):
+        d = similar[k % 3] if k < 3 else others[int(rng.integers(len(others)))]
+        events.append((t, d))
+        t += rng.uniform(1.2, 2.0)
+        events.append((t, "start"))
+        t += rng.uniform(3.0, 6.0)
+        events.append((t, "stop"))
+        t += rng.uniform(1.2, 2.0)
+        events.append((t, others[int(rng.integers(len(others)))]))
+        t += rng.uniform(1.2, 2.0)
+    return compose_speech_track(60.0, events, snr_db=snr_db, rng=rng, clips=library,
+                                voices=voices)
+
+
+def score(found: list[S.Word], truth: list[dict]) -> dict:
+    used: set[int] = set()
+    tp = fp = 0
+    errs = []
+    for w in found:
+        cand = [i for i, e in enumerate(truth) if e["word"] == w.word and i not in used
+                and abs(e["onset_s"] - w.onset_s) <= TOL_S]
+        if cand:
+            i = min(cand, key=lambda i: abs(truth[i]["onset_s"] - w.onset_s))
+            used.add(i)
+            tp += 1
+            errs.append(w.onset_s - truth[i]["onset_s"])
+        else:
+            fp += 1
+    kw = [i for i, e in enumerate(truth) if e["word"] in ("start", "stop")]
+    real_stop = [i for i in kw if truth[i]["voice"].startswith("sc-")]
+    return {"tp": tp, "fp": fp, "fn": len([i for i in kw if i not in used]), "errs": errs,
+            "real_stop": len(real_stop), "real_stop_hit": len([i for i in real_stop
+                                                               if i in used])}
+
+
+def interval_hits(intervals: list[S.Interval], truth: list[dict]) -> tuple[int, int, int]:
+    starts = [e["onset_s"] for e in truth if e["word"] == "start"]
+    stops = [e["onset_s"] for e in truth if e["word"] == "stop"]
+    true_iv = list(zip(starts, stops))
+    used, tp = set(), 0
+    for iv in intervals:
+        m = [k for k, (a, b) in enumerate(true_iv) if k not in used
+             and abs(a - iv.start_s) <= TOL_S and abs(b - iv.stop_s) <= TOL_S]
+        if m:
+            used.add(m[0])
+            tp += 1
+    return tp, len(intervals) - tp, len(true_iv) - tp
+
+
+def summarise(rows: list[dict]) -> dict:
+    tp = sum(r["tp"] for r in rows)
+    fp = sum(r["fp"] for r in rows)
+    fn = sum(r["fn"] for r in rows)
+    errs = np.concatenate([r["errs"] for r in rows]) if rows else np.zeros(0)
+    p = tp / (tp + fp) if tp + fp else 0.0
+    r = tp / (tp + fn) if tp + fn else 0.0
+    itp = sum(x["itp"] for x in rows)
+    ifp = sum(x["ifp"] for x in rows)
+    ifn = sum(x["ifn"] for x in rows)
+    return {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r else 0.0,
+            "median_abs_err_ms": float(np.median(np.abs(errs)) * 1000) if errs.size else None,
+            "median_err_ms": float(np.median(errs) * 1000) if errs.size else None,
+            "real_stop_recall": (sum(x["real_stop_hit"] for x in rows)
+                                 / max(1, sum(x["real_stop"] for x in rows))),
+            "real_stops": sum(x["real_stop"] for x in rows),
+            "interval_f1": 2 * itp / (2 * itp + ifp + ifn) if itp + ifp + ifn else 1.0,
+            "audio_s": sum(x["audio_s"] for x in rows),
+            "x_realtime": sum(x["audio_s"] for x in rows) / max(1e-9, sum(x["sec"] for x in rows)),
+            "keywords": tp + fn}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="2 folds, 2 tracks per SNR")
+    ap.add_argument("--json", metavar="OUT")
+    ap.add_argument("--methods", default="classifier,sphinx")
+    ap.add_argument("--snr", default="20,10,5")
+    ap.add_argument("--tracks", type=int, default=None, help="tracks per fold and SNR")
+    ap.add_argument("--train-tracks", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-shipped", action="store_true",
+                    help="skip the (not held-out) evaluation of the shipped model")
+    ap.add_argument("--only-shipped", action="store_true",
+                    help="only the shipped model (no held-out folds)")
+    args = ap.parse_args(argv)
+
+    snrs = [float(s) for s in args.snr.split(",")]
+    methods = args.methods.split(",")
+    n_tracks = args.tracks or (2 if args.quick else 4)
+    n_train = args.train_tracks or (150 if args.quick else 300)
+    real = S.load_word_clips(REAL, prefix="sc-") if REAL.is_dir() else {}
+    library = {**bundled_clips(), **real}
+    groups = folds(real)
+    if args.quick:
+        groups = groups[:2]
+    if args.only_shipped:
+        groups, methods = [], ["classifier"]
+    rows: dict[tuple[str, float], list[dict]] = {}
+    per_fold: dict[tuple[str, float, int], list[dict]] = {}
+    noise_only = {}
+    t_train = []
+    rng = np.random.default_rng(args.seed)
+    # anchor: a fixed numpy workload timed in the same run (the machine is shared and loaded)
+    t0 = time.perf_counter()
+    for _ in range(20):
+        np.fft.rfft(np.ones(2 ** 20))
+    anchor_s = time.perf_counter() - t0
+    for g, test_voices in enumerate(groups):
+        train_voices = [v for k, grp in enumerate(folds(real)) if k != g for v in grp]
+        models = {}
+        if "classifier" in methods:
+            t0 = time.perf_counter()
+            models["classifier"] = S.train_keyword_model(voices=train_voices, clips=library,
+                                                         n_tracks=n_train, seed=args.seed + g)
+            t_train.append(time.perf_counter() - t0)
+        fold_words = sorted({w for v, w in library if v in set(test_voices)} | set(SIMILAR))
+        for snr in snrs:
+            for _ in range(n_tracks):
+                audio, truth = make_track(rng, fold_words, snr, library, test_voices)
+                for m in methods:
+                    t0 = time.perf_counter()
+                    found = S.detect_words(audio, S.SR, method=m, model=models.get(m))
+                    sec = time.perf_counter() - t0
+                    r = score(found, truth)
+                    iv, _ = S.pair_intervals(found)
+                    r["itp"], r["ifp"], r["ifn"] = interval_hits(iv, truth)
+                    r["sec"], r["audio_s"] = sec, len(audio) / S.SR
+                    rows.setdefault((m, snr), []).append(r)
+                    per_fold.setdefault((m, snr, g), []).append(r)
+        if g == 0:
+            nz, _ = compose_speech_track(60.0, [], snr_db=0.0, rng=rng)
+            for m in methods:
+                found = S.detect_words(nz, S.SR, method=m, model=models.get(m))
+                noise_only[m] = {"words": len(found), "intervals": len(S.pair_intervals(found)[0])}
+        print(f"fold {g + 1}/{len(groups)} done (held out: {', '.join(test_voices[:2])} + "
+              f"{len(test_voices) - 2} real speakers)", file=sys.stderr, flush=True)
+
+    if "classifier" in methods and not args.no_shipped:
+        # the shipped model on tracks of every voice and speaker: NOT held out (it was trained
+        # on these voices/speakers, with other noise, rates and word orders) — what studio
+        # recordings, which use the same bundled voices, get
+        all_words = sorted({w for _, w in library})
+        for snr in snrs:
+            for _ in range(2 * n_tracks):
+                audio, truth = make_track(rng, all_words, snr, library, None)
+                t0 = time.perf_counter()
+                found = S.detect_words(audio, S.SR)
+                sec = time.perf_counter() - t0
+                r = score(found, truth)
+                iv, _ = S.pair_intervals(found)
+                r["itp"], r["ifp"], r["ifn"] = interval_hits(iv, truth)
+                r["sec"], r["audio_s"] = sec, len(audio) / S.SR
+                rows.setdefault(("shipped*", snr), []).append(r)
+        nz, _ = compose_speech_track(60.0, [], snr_db=0.0, rng=rng)
+        found = S.detect_words(nz, S.SR)
+        noise_only["shipped*"] = {"words": len(found),
+                                  "intervals": len(S.pair_intervals(found)[0])}
+
+    results = {f"{m}@{snr:g}dB": summarise(r) for (m, snr), r in rows.items()}
+    print(f"\nspeech benchmark: {len(groups)} held-out folds x {n_tracks} tracks x 60 s per "
+          f"SNR, pink noise, hit = right word within ±{TOL_S:g} s")
+    print(f"{'method':<11}{'SNR':>5}{'kw':>5}{'prec':>7}{'recall':>7}{'F1':>7}{'|err|ms':>8}"
+          f"{'bias ms':>8}{'realstop':>9}{'ivF1':>6}{'xRT':>7}")
+    for (m, snr) in sorted(rows, key=lambda k: (k[0], -k[1])):
+        s = results[f"{m}@{snr:g}dB"]
+        print(f"{m:<11}{snr:>5g}{s['keywords']:>5}{s['precision']:>7.3f}{s['recall']:>7.3f}"
+              f"{s['f1']:>7.3f}{(s['median_abs_err_ms'] or -1):>8.0f}"
+              f"{(s['median_err_ms'] or 0):>8.0f}{s['real_stop_recall']:>9.2f}"
+              f"{s['interval_f1']:>6.2f}{s['x_realtime']:>7.0f}")
+    if per_fold:
+        print("held-out F1 per fold (test voices): " + "; ".join(
+            f"{m}@{snr:g}dB fold{g + 1}={summarise(r)['f1']:.2f}"
+            for (m, snr, g), r in sorted(per_fold.items())))
+        for g, grp in enumerate(groups):
+            print(f"  fold{g + 1}: {', '.join(grp[:2])} + {len(grp) - 2} real speakers")
+    print("shipped* = the bundled model on all voices/speakers it was trained on (not held "
+          "out); classifier/sphinx rows are held out")
+    for m, v in noise_only.items():
+        print(f"noise only (60 s pink): {m}: {v['words']} words, {v['intervals']} intervals")
+    print(f"anchor (20 x rfft 2^20): {anchor_s:.2f} s; classifier training "
+          f"{np.mean(t_train) if t_train else 0:.1f} s per fold")
+    if args.json:
+        out = {"results": results, "noise_only": noise_only, "anchor_s": anchor_s,
+               "per_fold": {f"{m}@{snr:g}dB/fold{g + 1}": summarise(r)
+                            for (m, snr, g), r in per_fold.items()},
+               "train_s_per_fold": float(np.mean(t_train)) if t_train else None,
+               "folds": groups, "tracks_per_fold_snr": n_tracks, "train_tracks": n_train}
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,627 @@
+"""Spoken "start" / "stop" -> timed words -> demonstration intervals (paper §III; SPEC §5).
+
+Why this shape: the demonstrator says "start", reaches, grasps and says "stop"; each start–stop
+interval is one demonstration. Off-the-shelf keyword spotting (pocketsphinx KWS, Whisper tiny)
+found only 25–75 % of the words at 10 dB here, with false alarms on "star", "stock", "stark"
+(FIELD-NOTES). So recognition is two steps, both offline:
+
+1. Voice-activity segmentation on a noise-normalised log-mel spectrogram: each band's noise floor
+   is a low percentile over a few seconds, a frame is speech when it stands out of that floor;
+   short gaps (the closure before the "p" of "stop") are bridged.
+2. Each segment is classified as one of the words or "other". Two interchangeable back-ends:
+   - `method="classifier"` (default): an ensemble of three small neural networks (scikit-learn
+     MLP) on the segment's floor-normalised log-mel energies (its first second and a window
+     around its end, where the final t / k / p burst tells start from stark and stop from
+     stock). Every word is its own class, the near-misses drawn four times as often. Trained on
+     synthetic studio tracks (`make_training_set`) built from word clips at 0–30 dB in pink or
+     babble noise; the shipped weights (`data/speech/keyword_model.npz`, see
+     `data/speech/make_model.py`) learned from all bundled voices plus real Speech Commands
+     recordings. `train_keyword_model(clips=load_word_clips(folder))` trains other words.
+   - `method="sphinx"`: pocketsphinx (its bundled English model) decodes each segment as one
+     word of a JSGF grammar `keywords | filler words` with `bestpath=False`; any word of the CMU
+     dictionary, no training — but it fails in noise (benchmark).
+   `benchmarks/bench_speech.py` compares both on held-out voices and real "stop" recordings.
+
+Pairing (`pair_intervals`) never invents: a start opens, the next stop closes; a repeated start,
+a stop without a start, an unclosed start and too short / too long intervals become warnings.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from demograsp.errors import ConfigError, DemograspError
+
+SR = 16000
+HOP = 160          # 10 ms
+WIN = 400          # 25 ms
+NFFT = 512
+N_MELS = 40
+OTHER = "other"
+
+@dataclass(frozen=True)
+class Word:
+    """A recognised keyword: onset/offset in seconds from the start of the audio."""
+    word: str
+    onset_s: float
+    offset_s: float
+    score: float
+
+
+@dataclass(frozen=True)
+class Interval:
+    """One demonstration: onsets of its "start" and "stop" words, and their scores."""
+    start_s: float
+    stop_s: float
+    start_score: float
+    stop_score: float
+
+
+# ----------------------------------------------------------------------------- front end
+
+@functools.lru_cache(maxsize=4)
+def _mel_filters(sr: int = SR, n_fft: int = NFFT, n_mels: int = N_MELS,
+                 fmin: float = 80.0, fmax: float = 7600.0) -> np.ndarray:
+    def hz2mel(f):
+        return 2595.0 * np.log10(1.0 + np.asarray(f) / 700.0)
+
+    def mel2hz(m):
+        return 700.0 * (10 ** (np.asarray(m) / 2595.0) - 1.0)
+
+    edges = mel2hz(np.linspace(hz2mel(fmin), hz2mel(fmax), n_mels + 2))
+    freqs = np.arange(n_fft // 2 + 1) * sr / n_fft
+    lo, ce, hi = edges[:-2, None], edges[1:-1, None], edges[2:, None]
+    fb = np.maximum(0.0, np.minimum((freqs - lo) / (ce - lo), (hi - freqs) / (hi - ce)))
+    return fb / np.maximum(fb.sum(axis=1, keepdims=True), 1e-12)
+
+
+def log_mel(audio: np.ndarray) -> np.ndarray:
+    """(frames, N_MELS) log-mel energies in dB of 16 kHz audio (25 ms window, 10 ms hop)."""
+    x = np.asarray(audio, dtype=np.float32)
+    if len(x) < WIN:
+        x = np.pad(x, (0, WIN - len(x)))
+    n = 1 + (len(x) - WIN) // HOP
+    frames = np.lib.stride_tricks.sliding_window_view(x, WIN)[::HOP][:n]
+    spec = np.fft.rfft(frames * np.hanning(WIN).astype(np.float32), NFFT, axis=1)
+    power = spec.real ** 2 + spec.imag ** 2
+    return 10.0 * np.log10(power @ _mel_filters().T.astype(np.float32) + 1e-12)
+
+
+def noise_floor(L: np.ndarray, block_s: float = 4.0, q: float = 15.0) -> np.ndarray:
+    """Per-frame, per-band noise level (dB): the q-th percentile of each band over blocks of
+    `block_s`, linearly interpolated between block centres (follows slow noise changes)."""
+    T = L.shape[0]
+    b = max(1, int(block_s * SR / HOP))
+    nb = max(1, int(np.ceil(T / b)))
+    if nb == 1:
+        return np.broadcast_to(np.percentile(L, q, axis=0), L.shape)
+    edges = np.linspace(0, T, nb + 1).astype(int)
+    floors = np.stack([np.percentile(L[a:c], q, axis=0) for a, c in zip(edges[:-1], edges[1:])])
+    centres = (edges[:-1] + edges[1:]) / 2.0
+    t = np.arange(T)
+    return np.stack([np.interp(t, centres, floors[:, k]) for k in range(L.shape[1])], axis=1)
+
+
+def prepare(audio: np.ndarray, sr: int) -> np.ndarray:
+    """Float32 mono at 16 kHz (any input rate; stereo is averaged)."""
+    x = np.asarray(audio, dtype=np.float32)
+    if x.ndim == 2:
+        x = x.mean(axis=1)
+    if x.ndim != 1:
+        raise DemograspError(f"audio must be 1-D (mono) or 2-D (samples, channels), got shape "
+                             f"{x.shape}")
+    if sr != SR:
+        from scipy.signal import resample_poly
+
+        g = np.gcd(int(sr), SR)
+        x = resample_poly(x, SR // g, int(sr) // g).astype(np.float32)
+    return x
+
+
+def floor_normalised(audio16: np.ndarray, smooth: int = 5) -> np.ndarray:
+    """Log-mel energy above each band's noise floor (dB), (frames, N_MELS). The band powers
+    are first averaged over `smooth` frames: a single 25 ms frame of noise in a narrow band
+    fluctuates by ~6 dB, which would swamp the weak onset of a word at 5 dB SNR."""
+    from scipy.ndimage import uniform_filter1d
+
+    L = log_mel(audio16)
+    if smooth > 1 and L.shape[0] > 1:
+        L = 10.0 * np.log10(uniform_filter1d(10.0 ** (L / 10.0), smooth, axis=0) + 1e-12)
+    return L - noise_floor(L)
+
+
+def voice_activity(D: np.ndarray, *, on_db: float = 6.0, off_db: float = 4.5,
+                   min_s: float = 0.12, gap_s: float = 0.25, smooth: int = 3
+                   ) -> list[tuple[int, int]]:
+    """Speech segments (start frame, end frame) from floor-normalised log-mel energies D.
+
+    A frame's activity is the mean over its 10 loudest bands of the energy above the floor,
+    smoothed over `smooth` frames (noise alone: 99 % of frames below ~4 dB). A segment starts
+    where activity passes `on_db` (extended back to where it first passed `off_db`) and ends
+    where it falls below `off_db` — both raised by the median activity above 3 dB, for
+    fluctuating noise; gaps shorter than `gap_s` are bridged and segments shorter than `min_s`
+    dropped."""
+    if D.shape[0] == 0:
+        return []
+    top = np.sort(np.clip(D, 0.0, 60.0), axis=1)[:, -10:].mean(axis=1)
+    act = np.convolve(top, np.ones(smooth) / smooth, mode="same")
+    # thresholds relative to the typical (noise-dominated) frame: for stationary noise the
+    # median activity is ~3 dB; fluctuating noise (babble) raises it
+    base = max(0.0, float(np.median(act)) - 3.0)
+    on_db, off_db = on_db + base, off_db + base
+    low = act > off_db
+    # runs of "low" that contain at least one frame above on_db
+    padded = np.concatenate([[False], low, [False]])
+    starts = np.flatnonzero(~padded[:-1] & padded[1:])
+    ends = np.flatnonzero(padded[:-1] & ~padded[1:])
+    high = np.concatenate([[0], np.cumsum(act > on_db)])
+    keep = (high[ends] - high[starts]) > 0
+    segs = [[int(a), int(b)] for a, b in zip(starts[keep], ends[keep])]
+    merged: list[list[int]] = []
+    for a, b in segs:
+        if merged and a - merged[-1][1] < gap_s * SR / HOP:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged if (b - a) >= min_s * SR / HOP]
+
+
+# ----------------------------------------------------------------------------- features
+
+FEAT_PRE = 5        # frames before the onset
+FEAT_LEN = 100      # frames (1 s) from the onset
+FEAT_TPOOL = 4
+FEAT_FPOOL = 2
+FEAT_TAIL = 25     # frames kept after a segment ends (a weak final burst: start vs stark)
+
+
+END_PRE = 24        # frames before a segment's end in the end window
+END_POST = 16       # frames after it
+
+
+def _pool(W: np.ndarray) -> np.ndarray:
+    n, t, _ = W.shape
+    nt = t // FEAT_TPOOL
+    return W[:, : nt * FEAT_TPOOL].reshape(n, nt, FEAT_TPOOL, N_MELS // FEAT_FPOOL,
+                                           FEAT_FPOOL).mean(axis=(2, 4)).reshape(n, -1)
+
+
+def segment_features(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarray:
+    """(n_segments, n_features) from floor-normalised energies D (clipped to 0–40 dB, pooled
+    40 ms x 2 bands): the segment's first second (frames more than 0.25 s after its end
+    masked), a 0.4 s window around its end (the final burst — t, k or p — tells start from
+    stark and stop from stock, and sits at a different place in every voice), its duration
+    and peak. Vectorised over segments."""
+    n_feat = ((FEAT_PRE + FEAT_LEN) // FEAT_TPOOL + (END_PRE + END_POST) // FEAT_TPOOL) * \
+        (N_MELS // FEAT_FPOOL) + 2
+    if not segments:
+        return np.zeros((0, n_feat), dtype=np.float32)
+    T = D.shape[0]
+    pad = max(FEAT_PRE, END_PRE)
+    Dp = np.concatenate([np.zeros((pad, N_MELS), np.float32),
+                         np.clip(D, 0.0, 40.0).astype(np.float32),
+                         np.zeros((FEAT_LEN + END_POST, N_MELS), np.float32)])
+    on = np.array([a for a, _ in segments])
+    off = np.array([b for _, b in segments])
+    rel = np.arange(FEAT_PRE + FEAT_LEN)[None, :] - FEAT_PRE
+    W = Dp[pad + on[:, None] + rel]                                       # (n, t, bands)
+    W = W * ((rel <= (off - on)[:, None] + FEAT_TAIL) & (on[:, None] + rel < T))[:, :, None]
+    E = Dp[pad + off[:, None] + np.arange(-END_PRE, END_POST)[None, :]]
+    W, E = _pool(W), _pool(E)
+    dur = np.minimum((off - on) * HOP / SR, 2.0)[:, None]
+    peak = W.max(axis=1, keepdims=True)
+    feats = np.concatenate([W / 10.0, E / 10.0, dur, peak / 10.0], axis=1)
+    return feats.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- classifier
+
+class KeywordClassifier:
+    """Segment -> word (or "other"). scikit-learn style: `fit(X, y)` returns self,
+    `predict_proba(X)`, `predict(X)`; learned attributes end in `_`. An ensemble of
+    `n_models` MLPs (scikit-learn `MLPClassifier`, different seeds) whose probabilities are
+    averaged — fewer confident mistakes on the near-misses (stark, stock) than one network.
+    Saved as arrays in an npz (no pickle), so the shipped model loads with numpy alone.
+
+    hidden: hidden layer sizes; alpha: L2 penalty; seed: first weight initialisation."""
+
+    def __init__(self, hidden: tuple[int, ...] = (64,), alpha: float = 1e-3, seed: int = 0,
+                 max_iter: int = 300, n_models: int = 3) -> None:
+        self.hidden = tuple(hidden)
+        self.alpha = alpha
+        self.seed = seed
+        self.max_iter = max_iter
+        self.n_models = n_models
+
+    def fit(self, X: np.ndarray, y) -> "KeywordClassifier":
+        import warnings
+
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.neural_network import MLPClassifier
+
+        X = np.asarray(X, dtype=np.float64)
+        self.mean_ = X.mean(axis=0)
+        self.scale_ = X.std(axis=0) + 1e-6
+        Z = (X - self.mean_) / self.scale_
+        self.nets_ = []
+        for m in range(self.n_models):
+            mlp = MLPClassifier(hidden_layer_sizes=self.hidden, alpha=self.alpha,
+                                random_state=self.seed + m, max_iter=self.max_iter)
+            with warnings.catch_warnings():  # max_iter reached is fine: keep the last epoch
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                mlp.fit(Z, np.asarray(y))
+            self.classes_ = np.asarray(mlp.classes_, dtype=str)
+            self.nets_.append(([c.astype(np.float32) for c in mlp.coefs_],
+                               [b.astype(np.float32) for b in mlp.intercepts_]))
+        return self
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        Z = (np.asarray(X, dtype=np.float32) - self.mean_.astype(np.float32)) / \
+            self.scale_.astype(np.float32)
+        total = 0.0
+        for coefs, intercepts in self.nets_:
+            h = Z
+            for k, (W, b) in enumerate(zip(coefs, intercepts)):
+                h = h @ W + b
+                if k < len(coefs) - 1:
+                    h = np.maximum(h, 0.0)
+            if h.shape[1] == 1:  # binary MLP: one logistic output
+                p = 1.0 / (1.0 + np.exp(-h))
+                total = total + np.concatenate([1 - p, p], axis=1)
+            else:
+                e = np.exp(h - h.max(axis=1, keepdims=True))
+                total = total + e / e.sum(axis=1, keepdims=True)
+        return total / len(self.nets_)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+    def save(self, path: str | Path) -> None:
+        from demograsp.io import atomic_path
+
+        arrays = {"classes": self.classes_, "mean": self.mean_.astype(np.float32),
+                  "scale": self.scale_.astype(np.float32),
+                  "hidden": np.asarray(self.hidden), "alpha": self.alpha, "seed": self.seed,
+                  "n_models": len(self.nets_)}
+        for m, (coefs, intercepts) in enumerate(self.nets_):
+            for k, (W, b) in enumerate(zip(coefs, intercepts)):
+                # float16 halves the shipped file; the probabilities move by < 0.01
+                arrays[f"W{m}_{k}"], arrays[f"b{m}_{k}"] = W.astype(np.float16), b
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **arrays)
+            tmp.chmod(0o644)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "KeywordClassifier":
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError("keyword model not found", path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                n = int(z["n_models"])
+                m = cls(hidden=tuple(int(h) for h in z["hidden"]), alpha=float(z["alpha"]),
+                        seed=int(z["seed"]), n_models=n)
+                m.classes_ = z["classes"].astype(str)
+                m.mean_, m.scale_ = z["mean"], z["scale"]
+                layers = len([k for k in z.files if k.startswith("W0_")])
+                m.nets_ = [([z[f"W{i}_{k}"].astype(np.float32) for k in range(layers)],
+                            [z[f"b{i}_{k}"] for k in range(layers)]) for i in range(n)]
+        except (KeyError, ValueError, OSError) as exc:
+            raise ConfigError(f"not a keyword model ({exc})", path) from None
+        return m
+
+
+def default_model_path() -> Path:
+    return Path(str(resources.files("demograsp") / "data" / "speech" / "keyword_model.npz"))
+
+
+@functools.lru_cache(maxsize=1)
+def default_model() -> KeywordClassifier:
+    """The shipped classifier (`data/speech/make_model.py`)."""
+    return KeywordClassifier.load(default_model_path())
+
+
+def _word_bounds(x: np.ndarray, rel_db: float = -30.0, max_gap_s: float = 0.08
+                 ) -> tuple[int, int]:
+    """Sample bounds of the word in a recording: grow from the loudest 10 ms frame while frames
+    are within `rel_db` of it, bridging quieter gaps up to `max_gap_s` (the closure in
+    "stop"); a click or a voice in the room half a second earlier is left out."""
+    n = max(1, len(x) // HOP)
+    fr = np.pad(x, (0, max(0, n * HOP - len(x))))[: n * HOP].reshape(n, HOP)
+    db = 10 * np.log10(np.mean(fr.astype(np.float64) ** 2, axis=1) + 1e-20)
+    loud = db > db.max() + rel_db
+    gap = int(max_gap_s * SR / HOP)
+    peak = int(np.argmax(db))
+    a = b = peak
+    while True:
+        prev = np.flatnonzero(loud[max(0, a - gap - 1):a])
+        if not prev.size:
+            break
+        a = max(0, a - gap - 1) + int(prev[0])
+    while True:
+        nxt = np.flatnonzero(loud[b + 1:b + gap + 2])
+        if not nxt.size:
+            break
+        b = b + 1 + int(nxt[-1])
+    return a * HOP, min(len(x), (b + 1) * HOP)
+
+
+def load_word_clips(folder: str | Path, *, prefix: str = "", rel_db: float = -30.0
+                    ) -> dict[tuple[str, str], np.ndarray]:
+    """Recorded words laid out as `<folder>/<word>/<speaker>_<anything>.wav` (the Speech
+    Commands layout) -> {(prefix + speaker, word): float32 16 kHz samples}, each trimmed to
+    the word (`_word_bounds`: frames within `rel_db` of the loudest, grown from it; recordings
+    carry room noise, so the cut is tighter than for synthetic clips) and peak-normalised.
+    Use them with
+    `compose_speech_track(clips=...)` and `train_keyword_model(clips=...)`."""
+    from demograsp.io import read_wav
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DemograspError("word-clip folder not found", folder)
+    out: dict[tuple[str, str], np.ndarray] = {}
+    for wav in sorted(folder.glob("*/*.wav")):
+        word = wav.parent.name.lower()
+        x, _ = read_wav(wav, SR)
+        if x.size < WIN or not np.any(x):
+            continue
+        a, b = _word_bounds(x - x.mean(), rel_db)
+        x = (x[a:b] - x.mean()).astype(np.float32)
+        x /= max(float(np.abs(x).max()), 1e-6) / 0.9
+        voice = prefix + wav.stem.split("_")[0]
+        k = 2
+        while (voice, word) in out:
+            voice, k = f"{prefix}{wav.stem.split('_')[0]}-{k}", k + 1
+        out[(voice, word)] = x
+    if not out:
+        raise DemograspError("no <word>/<speaker>_*.wav clips found", folder)
+    return out
+
+
+def _edit_distance(a: str, b: str) -> int:
+    prev = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        cur = [i]
+        for j, cb in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
+        prev = cur
+    return prev[-1]
+
+
+def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "stop"),
+                      seed: int = 0, track_s: float = 12.0, clips=None,
+                      rate_jitter: float = 0.12, word_classes: bool = True
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Segments and labels from synthetic tracks (the same segmentation as at run time).
+
+    Each track holds keywords and other words of the given voices (from `clips`, default the
+    bundled ones), 1.0–2.5 s apart, in pink, babble or mixed noise at 0–30 dB or clean. A
+    segment is labelled with the word whose onset lies within −0.15…+0.25 s of the segment's
+    start (every word is its own class when `word_classes`, which teaches the network the
+    contrasts star/start, top/stop, stock/stop; otherwise non-keywords are "other"); noise
+    bursts, late or merged segments are "other". A second copy of each keyword, cut at its
+    true onset ±30 ms, adds examples the segmenter missed. Speaking rates vary by
+    ±`rate_jitter` (12 %; the studio uses ±8 %): resampling moves pitch and formants together,
+    a cheap stand-in for other talkers. ±25 % raised held-out F1 by 0.03–0.05 but cost the
+    studio's own voices 7 of 40 demonstrations, so it is not the default."""
+    from demograsp.synth.audio import bundled_clips, compose_speech_track
+
+    library = bundled_clips() if clips is None else dict(clips)
+    if voices is not None:
+        library = {k: v for k, v in library.items() if k[0] in set(voices)}
+    present = {w for _, w in library}
+    missing = [k for k in keywords if k not in present]
+    if missing:
+        raise ConfigError(f"no training clips for keyword(s) {', '.join(missing)}")
+    distract = sorted(present - set(keywords))
+    # words within two letter edits of a keyword (star, stark, top, stock, step) are the hard
+    # negatives: draw them four times as often
+    weight = np.array([4.0 if min(_edit_distance(d, k) for k in keywords) <= 2 else 1.0
+                       for d in distract])
+    weight /= weight.sum()
+    rng = np.random.default_rng(seed)
+    X, y = [], []
+    for _ in range(n_tracks):
+        t, events = 0.3 + rng.uniform(0, 0.5), []
+        while t < track_s - 1.2:
+            word = keywords[int(rng.integers(len(keywords)))] if rng.random() < 0.5 else \
+                distract[int(rng.choice(len(distract), p=weight))]
+            events.append((t, word))
+            t += rng.uniform(1.0, 2.5)
+        snr = None if rng.random() < 0.08 else rng.uniform(0.0, 30.0)
+        noise = ("pink", "pink", "babble", "mix")[int(rng.integers(4))]
+        audio, truth = compose_speech_track(track_s, events, snr_db=snr, rng=rng,
+                                            noise=noise, clips=library,
+                                            rate_jitter=rate_jitter)
+        D = floor_normalised(audio)
+        segs = voice_activity(D)
+        onsets = np.array([e["onset_s"] for e in truth])
+        labels = []
+        for a, _ in segs:
+            d = onsets - a * HOP / SR
+            hit = np.flatnonzero((d > -0.25) & (d < 0.15))
+            w = truth[hit[0]]["word"] if hit.size else OTHER
+            labels.append(w if (w in keywords or word_classes) else OTHER)
+        extra = []
+        for e in truth:
+            if e["word"] in keywords:
+                a = int(round(e["onset_s"] * SR / HOP)) + int(rng.integers(-3, 4))
+                b = int(round(e["offset_s"] * SR / HOP)) + int(rng.integers(-5, 6))
+                extra.append((max(a, 0), max(b, a + 5)))
+                labels.append(e["word"])
+        X.append(segment_features(D, segs + extra))
+        y.extend(labels)
+    return np.concatenate(X), np.asarray(y)
+
+
+def train_keyword_model(out: str | Path | None = None, *, voices=None,
+                        keywords=("start", "stop"), n_tracks: int = 300, seed: int = 0,
+                        clips=None, **params) -> KeywordClassifier:
+    """Train the segment classifier on synthetic tracks of `voices` (None: every voice in
+    `clips`); save it to `out` when given. params go to KeywordClassifier."""
+    X, y = make_training_set(n_tracks, voices=voices, keywords=keywords, seed=seed,
+                             clips=clips)
+    model = KeywordClassifier(seed=seed, **params).fit(X, y)
+    if out is not None:
+        model.save(out)
+    return model
+
+
+# ----------------------------------------------------------------------------- sphinx back-end
+
+FILLERS = ("a", "the", "and", "it", "is", "this", "that", "okay", "now", "go", "up", "good",
+           "yes", "no", "there", "here", "box", "book", "bottle", "hand", "take", "star", "top",
+           "stock", "stark", "step", "stuff", "shop", "art", "tart", "dog", "on", "off", "one",
+           "two", "so", "let", "put", "again", "next")
+
+
+@functools.lru_cache(maxsize=4)
+def _sphinx_decoder(words: tuple[str, ...]):
+    import pocketsphinx
+
+    fillers = [f for f in FILLERS if f not in words]
+    grammar = ("#JSGF V1.0;\ngrammar kw;\npublic <utt> = <w>;\n<w> = "
+               + " | ".join(list(words) + fillers) + ";\n")
+    d = pocketsphinx.Decoder(bestpath=False, loglevel="FATAL", lm=None)
+    missing = [w for w in words if d.lookup_word(w) is None]
+    if missing:
+        raise ConfigError(f"word(s) {', '.join(missing)} not in the pocketsphinx dictionary")
+    d.add_jsgf_string("kw", grammar)
+    d.activate_search("kw")
+    return d
+
+
+def _detect_sphinx(x: np.ndarray, segs, words: tuple[str, ...]) -> list[Word]:
+    """Decode each segment as exactly one word of the grammar; the word's time is the
+    segment's (the decoder's own word start is often pulled late by a leading filler)."""
+    d = _sphinx_decoder(words)
+    out: list[Word] = []
+    pad = int(0.15 * SR)
+    for a, b in segs:
+        lo = max(0, a * HOP - pad)
+        hi = min(len(x), b * HOP + pad)
+        pcm = (np.clip(x[lo:hi], -1, 1) * 32767).astype(np.int16).tobytes()
+        d.start_utt()
+        d.process_raw(pcm, full_utt=True)
+        d.end_utt()
+        if d.hyp() is None:
+            continue
+        for seg in d.seg():
+            w = seg.word.split("(")[0]
+            if w in words:
+                out.append(Word(w, a * HOP / SR, b * HOP / SR, float(seg.prob)))
+                break
+    return out
+
+
+# ----------------------------------------------------------------------------- public API
+
+def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
+                 method: str = "classifier", model: KeywordClassifier | None = None,
+                 threshold: float = 0.7, min_gap_s: float = 0.6) -> list[Word]:
+    """Find the keywords in `audio` (any rate), in time order.
+
+    method "classifier" uses `model` (default: the shipped one; it must know every word), and
+    reports a segment as a keyword when that class's probability is >= threshold (score = that
+    probability). method "sphinx" decodes each segment with pocketsphinx and a grammar."""
+    words = tuple(str(w).lower() for w in words)
+    x = prepare(audio, sr)
+    D = floor_normalised(x)
+    segs = voice_activity(D)
+    if method == "sphinx":
+        return merge_close(_detect_sphinx(x, segs, words), min_gap_s)
+    if method != "classifier":
+        raise ConfigError(f"unknown speech method {method!r} (classifier, sphinx)")
+    model = default_model() if model is None else model
+    unknown = [w for w in words if w not in set(model.classes_)]
+    if unknown:
+        known = ", ".join(c for c in model.classes_ if c != OTHER)
+        raise ConfigError(f"the keyword model knows {known}"
+                          f", not {', '.join(unknown)}: train one (speech.train_keyword_model) "
+                          f"or use method='sphinx'")
+    if not segs:
+        return []
+    P = model.predict_proba(segment_features(D, segs))
+    cls = list(model.classes_)
+    out = []
+    for (a, b), p in zip(segs, P):
+        k = int(np.argmax(p))
+        if cls[k] in words and p[k] >= threshold:
+            out.append(Word(cls[k], a * HOP / SR, b * HOP / SR, float(p[k])))
+    return merge_close(out, min_gap_s)
+
+
+def merge_close(found: list[Word], min_gap_s: float = 0.6) -> list[Word]:
+    """One word per utterance: detections whose onsets are closer than `min_gap_s` (a word the
+    segmenter split at a stop closure) become one, with the earliest onset, the latest offset
+    and the word and score of the most confident part."""
+    out: list[Word] = []
+    for w in sorted(found, key=lambda w: w.onset_s):
+        if out and w.onset_s - out[-1].onset_s < min_gap_s:
+            prev = out[-1]
+            best = prev if prev.score >= w.score else w
+            out[-1] = Word(best.word, prev.onset_s, max(prev.offset_s, w.offset_s), best.score)
+        else:
+            out.append(w)
+    return out
+
+
+def pair_intervals(words: list[Word], min_s: float = 0.5, max_s: float = 60.0,
+                   start_word: str = "start", stop_word: str = "stop"
+                   ) -> tuple[list[Interval], list[str]]:
+    """Demonstrations from timed words: a start opens, the next stop closes.
+
+    Never invents an interval. Warnings (strings naming the time): a start while one is open
+    (the earlier one is dropped — the demonstrator restarted), a stop with no open start, a
+    start never closed, and an interval shorter than min_s or longer than max_s (dropped)."""
+    intervals: list[Interval] = []
+    warnings: list[str] = []
+    open_w: Word | None = None
+    for w in sorted(words, key=lambda w: w.onset_s):
+        if w.word == start_word:
+            if open_w is not None:
+                warnings.append(f"repeated '{start_word}' at {w.onset_s:.2f} s: the one at "
+                                f"{open_w.onset_s:.2f} s was never closed and is dropped")
+            open_w = w
+        elif w.word == stop_word:
+            if open_w is None:
+                warnings.append(f"'{stop_word}' at {w.onset_s:.2f} s without an open "
+                                f"'{start_word}': ignored")
+                continue
+            length = w.onset_s - open_w.onset_s
+            if length < min_s:
+                warnings.append(f"interval {open_w.onset_s:.2f}-{w.onset_s:.2f} s is shorter "
+                                f"than {min_s:g} s: dropped")
+            elif length > max_s:
+                warnings.append(f"interval {open_w.onset_s:.2f}-{w.onset_s:.2f} s is longer "
+                                f"than {max_s:g} s: dropped")
+            else:
+                intervals.append(Interval(open_w.onset_s, w.onset_s, open_w.score, w.score))
+            open_w = None
+    if open_w is not None:
+        warnings.append(f"'{start_word}' at {open_w.onset_s:.2f} s is never closed by "
+                        f"'{stop_word}': dropped")
+    return intervals, warnings
+
+
+def segment_file(path: str | Path, *, words=("start", "stop"), min_s: float = 0.5,
+                 max_s: float = 60.0, method: str = "classifier", threshold: float = 0.7,
+                 model: KeywordClassifier | str | Path | None = None
+                 ) -> tuple[list[Interval], list[str]]:
+    """Demonstration intervals of a WAV file (any rate, mono or stereo); model: a
+    KeywordClassifier or its .npz (default: the shipped one)."""
+    from demograsp.io import read_wav
+
+    x, sr = read_wav(path)
+    if x.size == 0:
+        return [], [f"{path}: audio is empty"]
+    if isinstance(model, (str, Path)):
+        model = KeywordClassifier.load(model)
+    found = detect_words(x, sr, words, method=method, threshold=threshold, model=model)
+    return pair_intervals(found, min_s, max_s, start_word=words[0], stop_word=words[1])
