@@ -62,7 +62,10 @@ def test_live_tracking_of_a_replayed_studio_recording(tmp_path):
                                 size=(320, 240), progress=False)
     rec = Recording.open(rec_path)
     stereo = open_stereo(rec_path / "left.mp4", rec_path / "right.mp4", fps=rec.fps)
-    cols = track_stream(stereo, rec.camera, rec.robot_T_left, progress=False)
+    from demograsp.tracking.stereo import tracking_hints
+
+    cols = track_stream(stereo, rec.camera, rec.robot_T_left, progress=False,
+                        hints=tracking_hints(rec.meta))
     truth = rec.truth().frames
     n = len(cols["frame"])
     assert n == rec.n_frames

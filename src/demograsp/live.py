@@ -152,21 +152,29 @@ def record(out: str | Path, stereo: StereoSource, camera: StereoCamera,
 def track_stream(stereo: StereoSource, camera: StereoCamera,
                  robot_T_left: np.ndarray | None = None, features: str = "color+texture",
                  init_frames: int = 5, max_frames: int | None = None,
-                 on_state=None, progress: bool = True) -> dict[str, np.ndarray]:
+                 on_state=None, progress: bool = True, hints: dict | None = None
+                 ) -> dict[str, np.ndarray]:
     """Track the hand online (causal particle filter) from any stereo source — live cameras or
     a replayed recording — with the same `StereoHandTracker` the offline path uses.
 
     `on_state(index, t, StereoState)` is called per frame (e.g. to print or drive a robot).
-    Returns the columns of the track CSV (`frame,t,x,y,z,confidence,lost_left,lost_right,lx,ly,
-    rx,ry`)."""
+    `hints`: the scene's tracking hints (as `tracking.stereo.tracking_hints` reads them from a
+    recording.json: workspace, pairing, blob-to-palm offset, frames to wait before
+    initialising). Returns the columns of the track CSV (`frame,t,x,y,z,confidence,lost_left,
+    lost_right,lx,ly,rx,ry`)."""
     from collections import deque
 
     from tqdm import tqdm
 
     from demograsp.tracking.stereo import StereoHandTracker
 
+    hints = dict(hints or {})
+    kw = {k: hints[k] for k in ("correspondence", "match_search") if k in hints}
     tracker = StereoHandTracker(camera, robot_T_left, features=features, filter=True,
-                                fps=stereo.fps)
+                                fps=stereo.fps, workspace=hints.get("workspace_robot"), **kw)
+    R_robot = (np.eye(4) if robot_T_left is None else np.asarray(robot_T_left, float))[:3, :3]
+    offset = R_robot @ np.asarray(hints.get("palm_offset_left", np.zeros(3)), float)
+    wait = int(hints.get("init_wait_frames", 0))
     rows: dict[str, list] = {k: [] for k in ("frame", "t", "x", "y", "z", "confidence",
                                              "lost_left", "lost_right", "lx", "ly", "rx", "ry")}
     recent_l: deque = deque(maxlen=max(1, init_frames))
@@ -181,15 +189,21 @@ def track_stream(stereo: StereoSource, camera: StereoCamera,
                 camera.check_image_size(left.shape[1], left.shape[0], stereo.left.name)
             recent_l.append(left)
             recent_r.append(right)
-            st = (tracker.update(left, right) if tracker.started
-                  else tracker.start(list(recent_l), list(recent_r)))
-            p = st.p_robot if st.started else np.full(3, np.nan)
-            cl = st.left.center if st.started and st.left is not None else (np.nan, np.nan)
-            cr = st.right.center if st.started and st.right is not None else (np.nan, np.nan)
-            for k, v in zip(rows, (i, t, p[0], p[1], p[2], st.confidence, st.lost_left,
-                                   st.lost_right, cl[0], cl[1], cr[0], cr[1])):
+            if tracker.started:
+                st = tracker.update(left, right)
+            elif i + 1 >= wait:          # collect `wait` frames first: the hand moves
+                st = tracker.start(list(recent_l), list(recent_r))
+            else:
+                st = None
+            ok = st is not None and st.started
+            p = st.p_robot + offset if ok else np.full(3, np.nan)
+            cl = st.left.center if ok and st.left is not None else (np.nan, np.nan)
+            cr = st.right.center if ok and st.right is not None else (np.nan, np.nan)
+            for k, v in zip(rows, (i, t, p[0], p[1], p[2], st.confidence if ok else 0.0,
+                                   not ok or st.lost_left, not ok or st.lost_right,
+                                   cl[0], cl[1], cr[0], cr[1])):
                 rows[k].append(v)
-            if on_state is not None:
+            if on_state is not None and st is not None:
                 on_state(i, t, st)
             bar.update(1)
     except KeyboardInterrupt:

@@ -59,6 +59,18 @@ DEFAULT_HFOV_DEG = 60.0
 DEFAULT_FPS = 25.0
 
 
+def hand_workspace(margin: float = 0.1, max_height: float = 0.42
+                   ) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+    """Robot-frame box ((x0, x1), (y0, y1), (z0, z1)) where a demonstrating hand can be: over
+    the table (+ `margin`) up to the demonstrator's side, from just below the table top to
+    `max_height` above it -- below the demonstrator's face (about 0.5 m up)."""
+    cx, cy = TABLE_CENTER_XY
+    sx, sy = TABLE_SIZE_XY
+    z0 = TABLE_TOP_Z
+    return ((cx - sx / 2 - margin, min(cx + sx / 2 + margin, DEMONSTRATOR_X - 0.05)),
+            (cy - sy / 2 - margin, cy + sy / 2 + margin), (z0 - 0.05, z0 + max_height))
+
+
 def object_spec(name: str) -> ObjectSpec:
     from demograsp.errors import DemograspError
 

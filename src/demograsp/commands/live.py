@@ -23,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=int, default=None, help="stop after this many pairs")
     p.add_argument("--features", choices=("color", "color+texture"), default="color+texture")
     p.add_argument("--out", type=Path, default=None, help="write the track CSV here")
+    p.add_argument("--hints", type=Path, default=None,
+                   help="a recording.json whose 'tracking' hints (workspace, pairing, "
+                        "blob-to-palm offset) describe this scene")
     p.add_argument("--every", type=int, default=25, help="print every N-th frame")
     p.set_defaults(func=run)
 
@@ -52,8 +55,14 @@ def run(args: argparse.Namespace) -> int:
             else:
                 print(f"{t:7.2f} s  searching for the hand", flush=True)
 
+    hints = None
+    if args.hints is not None:
+        from demograsp.io import read_json
+        from demograsp.tracking.stereo import tracking_hints
+
+        hints = tracking_hints(read_json(args.hints), args.hints)
     cols = track_stream(stereo, camera, robot_T_left, features=args.features,
-                        max_frames=args.frames, on_state=show, progress=False)
+                        max_frames=args.frames, on_state=show, progress=False, hints=hints)
     if args.out is not None:
         write_csv(args.out, cols)
         print(f"wrote {args.out}")

@@ -284,6 +284,24 @@ def _demo_table(plan: StudioPlan, fps: float) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
+# The studio hand's visible-blob centre -> palm centre, left-camera frame (x right, y down,
+# z forward), metres: the median of truth - track over the demonstrations of two studio
+# recordings rendered only to measure it (box seed 11, bottle seed 12, 320x240; never the
+# recordings it is evaluated on; `tracking.stereo.estimate_offset`). Mostly depth: the palm
+# centre lies inside the hand, behind the surface the cameras see. A hand-model calibration
+# like this must be re-measured when the tracker or the studio's hand changes.
+HAND_PALM_OFFSET_LEFT = (-0.027, -0.021, 0.056)
+
+
+def studio_tracking_hints() -> dict:
+    """What the studio tells the tracker about its scene (recording.json `tracking`)."""
+    from demograsp.scene import hand_workspace
+
+    return {"workspace_robot": [list(r) for r in hand_workspace()],
+            "palm_offset_left": list(HAND_PALM_OFFSET_LEFT),
+            "correspondence": "match", "match_search": 6, "init_wait_frames": 5}
+
+
 def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, seed: int = 0,
                      size: tuple[int, int] = (640, 480), fps: float = 25.0,
                      snr_db: float = 20.0, grasp_type: str | None = None, skin_tone=None,
@@ -316,7 +334,8 @@ def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, se
     meta = {"studio": {"seed": seed, "object": object, "demos": demos, "snr_db": snr_db,
                        "skin_rgb": plan.look.skin_rgb, "sleeve_rgb": plan.look.sleeve_rgb,
                        "noise_sigma": plan.noise_sigma, "hfov_deg": cams.hfov_deg,
-                       "generator": "demograsp.synth.studio"}}
+                       "generator": "demograsp.synth.studio"},
+            "tracking": studio_tracking_hints()}
     rend = StudioRenderer(plan.poses, cams, plan.look)
     try:
         with RecordingWriter(out, stereo, fps, cams.robot_T_left, video=video, meta=meta) as w:

@@ -506,6 +506,26 @@ class EMShiftTracker:
                           region=best.region, iterations=best.iterations, score=best.score,
                           lost=True, em_center=prev.em_center)
 
+    def relocate(self, frame_bgr: np.ndarray, center: np.ndarray, commit: bool = False
+                 ) -> TrackState:
+        """EM from `center` with the start ellipse and the existing model (no new model): a
+        candidate position for re-acquisition by a caller that knows more (the stereo tracker
+        checks both views together). `commit` makes it the current state."""
+        if self.model_ is None or self.ref_cov_ is None:
+            raise RuntimeError("call start() before relocate()")
+        frame_bgr = self._check_frame(frame_bgr)
+        st = self._track(frame_bgr, np.asarray(center, float), self.ref_cov_, self.ref_cov_)
+        st.lost = st.score < self.lost_threshold
+        if commit:
+            self.accept(st)
+        return st
+
+    def accept(self, st: TrackState) -> None:
+        """Make `st` (from `relocate`) the current state, not lost, motion reset."""
+        st.lost = False
+        self.state_ = st
+        self.velocity_ = np.zeros(2)
+
     def weight_image(self, frame_bgr: np.ndarray) -> np.ndarray:
         """Step-2 weights sqrt(o_b / f_b) with the whole frame as region (float32, H x W)."""
         bins = self.fx.frame_bins(frame_bgr)

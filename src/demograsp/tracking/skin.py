@@ -55,12 +55,15 @@ def _clean(mask: np.ndarray, size: int) -> np.ndarray:
 def find_hand(frames_bgr: list[np.ndarray] | np.ndarray, min_area_frac: float = 0.002,
               hand_radii: float = 2.3, wrist_radii: float = 1.1, motion_weight: float = 2.0,
               motion_threshold: int = 12,
-              max_skin_fraction: float = 0.2) -> HandDetection | None:
+              max_skin_fraction: float = 0.2, motion_path: bool = True) -> HandDetection | None:
     """Find the demonstrator's hand in the last of `frames_bgr` (one BGR frame or several).
 
     With several frames, skin blobs that move (frame difference against the first frame) are
     preferred -- the demonstrating hand moves, the face and skin-coloured furniture mostly do
-    not. Returns None when no skin blob is large enough.
+    not. Over a skin-coloured background (skin covers more than `max_skin_fraction` of the
+    frame) skin blobs are meaningless -- the whole table is one -- so the hand is taken
+    where the frame differences are densest (`hand_from_motion`; `motion_path=False` keeps
+    the skin-blob rule). Returns None when no skin blob is large enough.
     """
     frames = [frames_bgr] if isinstance(frames_bgr, np.ndarray) and frames_bgr.ndim == 3 \
         else list(frames_bgr)
@@ -71,6 +74,8 @@ def find_hand(frames_bgr: list[np.ndarray] | np.ndarray, min_area_frac: float = 
     ksize = max(3, int(round(min(H, W) / 120)) | 1)
     skin = _clean(skin_mask(last), ksize)
     motion = None
+    if len(frames) == 1 and motion_path and skin.mean() > max_skin_fraction:
+        return None                  # skin everywhere and no motion to tell the hand by
     if len(frames) > 1:
         g0 = cv2.cvtColor(np.ascontiguousarray(frames[0]), cv2.COLOR_BGR2GRAY)
         acc = np.zeros((H, W), np.uint8)
@@ -78,6 +83,10 @@ def find_hand(frames_bgr: list[np.ndarray] | np.ndarray, min_area_frac: float = 
             g = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_BGR2GRAY)
             acc = np.maximum(acc, cv2.absdiff(g, g0))
         motion = acc > motion_threshold
+        if skin.mean() > max_skin_fraction and motion_path:
+            # skin-coloured background (a wooden table): skin says little; the hand is where
+            # the frames change most densely (the face and the furniture hardly move)
+            return hand_from_motion(motion, last)
         if skin.mean() > max_skin_fraction and motion.mean() > 1e-4:
             # skin-coloured background (a wooden table): keep only skin near what moves
             k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (4 * ksize + 1, 4 * ksize + 1))
@@ -152,3 +161,73 @@ def hand_in_blob(blob: np.ndarray, hand_radii: float = 2.3, wrist_radii: float =
     full = np.zeros((H, W), bool)
     full[y:y + h, x:x + w] = hand
     return full, r
+
+
+def hand_from_motion(motion: np.ndarray, frame_bgr: np.ndarray | None = None,
+                     fill: bool = True, sigma_frac: float = 0.025, radius_sigmas: float = 3.0,
+                     min_density: float = 0.08, min_pixels: int = 20) -> HandDetection | None:
+    """The hand as the densest patch of changing pixels (bool image `motion`, e.g. frame
+    differences over a few frames): the peak of the motion image smoothed with a Gaussian of
+    `sigma_frac` times the image's short side (about a hand's half-width at the studio's
+    distance), and the moving pixels within `radius_sigmas` of it (closed into a region) as
+    the hand's mask -- the pixels the colour model is built from. The demonstrating hand is
+    the part of the scene that moves most, even at rest (fingers, small adjustments), while the
+    face, the table and the objects hardly change. None when nothing moves densely enough
+    (`min_density`: fraction of moving pixels at the peak). Given the frame, the mask becomes
+    the pixels near the peak whose hue x saturation is more common among the moving pixels
+    than among the still ones around -- a ring outside the disc, since the hand's own still
+    palm lies inside it (the connected part sharing most moving pixels, filled to its convex
+    hull when `fill`). Restricting it to the YCrCb skin box was tried: it fixed one studio
+    recording (a red bottle cap under the hand) and broke two others."""
+    H, W = motion.shape
+    sig = max(2.0, sigma_frac * min(H, W))
+    m = motion.astype(np.float32)
+    dens = cv2.GaussianBlur(m, (0, 0), sig)
+    iy, ix = np.unravel_index(int(np.argmax(dens)), dens.shape)
+    if float(dens[iy, ix]) < min_density:
+        return None
+    k = max(3, int(round(sig / 2)) | 1)
+    closed = cv2.morphologyEx(motion.astype(np.uint8), cv2.MORPH_CLOSE,
+                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+    yy, xx = np.mgrid[0:H, 0:W]
+    disc = (xx - ix) ** 2 + (yy - iy) ** 2 <= (radius_sigmas * sig) ** 2
+    hand = closed & disc
+    if frame_bgr is not None and int(hand.sum()) >= min_pixels:
+        # the hand's colours: hue x saturation bins more frequent among the moving pixels of
+        # the disc than among the still pixels around it (the table, the sleeve at rest);
+        # pixels of the disc with such colours are the hand, moving or not (its smooth
+        # interior hardly changes between frames)
+        hsv = cv2.cvtColor(np.ascontiguousarray(frame_bgr), cv2.COLOR_BGR2HSV)
+        b = (hsv[..., 0].astype(np.int32) * 16 // 180) * 16 + hsv[..., 1].astype(np.int32) // 16
+        r2 = (xx - ix) ** 2 + (yy - iy) ** 2
+        # the still surroundings: a ring outside the disc (inside it the hand's own still
+        # palm would count as background)
+        around = (r2 > (radius_sigmas * sig) ** 2) & (r2 <= (2 * radius_sigmas * sig) ** 2) \
+            & ~closed
+        fg = np.bincount(b[hand], minlength=256).astype(np.float64)
+        bg = np.bincount(b[around], minlength=256).astype(np.float64)
+        fg /= max(fg.sum(), 1.0)
+        bg /= max(bg.sum(), 1.0)
+        prob = np.where(fg + bg > 0, fg / np.maximum(fg + bg, 1e-12), 0.0)
+        col = (r2 <= (1.3 * radius_sigmas * sig) ** 2) & (prob[b] > 0.6)
+        col = cv2.morphologyEx(col.astype(np.uint8), cv2.MORPH_OPEN,
+                               np.ones((2, 2), np.uint8)) > 0
+        n, lab = cv2.connectedComponents(col.astype(np.uint8), connectivity=8)
+        if n > 1:
+            cnt = np.bincount(lab[hand].ravel(), minlength=n)
+            cnt[0] = 0
+            best = int(np.argmax(cnt))
+            if cnt[best] > 0 and int((lab == best).sum()) >= min_pixels:
+                hand = lab == best
+                if fill:
+                    # the hand is one compact blob: its textured pixels pass, the flat ones
+                    # between them may not -- take the component's convex hull
+                    pts = cv2.findNonZero(hand.astype(np.uint8))
+                    hull = np.zeros((H, W), np.uint8)
+                    cv2.fillConvexPoly(hull, cv2.convexHull(pts), 1)
+                    hand = hull > 0
+    if int(hand.sum()) < min_pixels:
+        return None
+    center, cov = mask_moments(hand)
+    return HandDetection(center=center, cov=cov, mask=hand, score=float(dens[iy, ix]),
+                         palm_radius=float(sig))

@@ -13,6 +13,17 @@ correspondence. SPEC §3: one 3D point per frame in metres in the robot frame, w
   `ParticleFilter3D` turns the centres into a 3D point and a confidence; when both views stay
   lost the skin initialisation runs again. Pairing: the two centres (default, the paper's) or
   the left centre with its NCC match in the right image (`correspondence="match"`).
+- Whole studio recordings (measured on the bundled 320x240 recordings; before: 10-58 cm 3D
+  RMSE, the track sat on the table or on the face with high scores and nothing flagged):
+  `workspace` (robot-frame box over the table, below the face) rejects
+  consistent-but-wrong 3D points (both trackers on the face); `_reacquire` then searches
+  both views together with the existing hand models (weight-image peaks + the last good
+  point, epipolar + workspace checked) instead of building a new model from a detection
+  made mid-reach; `_check_static` drops a track stuck on something still (a bottle cap,
+  the table) while the densest motion is elsewhere in both views; `skin.find_hand` finds the
+  hand by motion over skin-coloured tables. `track_recording` takes the scene's hints from
+  `recording.json` (`tracking_hints`: workspace, pairing, blob-to-palm offset); the studio
+  writes its own, a user's recording may declare them.
 - `track_recording(path)`: the whole recording -> `HandTrack`. Both views are tracked first,
   then the filter runs over the recorded centres (`filter_centres`: pixel noise measured from
   the data, RTS backward smoothing since the future is known offline); `HandTrack.write_csv`
@@ -39,6 +50,8 @@ from demograsp.geometry.transforms import apply_transform
 from demograsp.tracking.emshift import EMShiftTracker, TrackState
 from demograsp.tracking.filter import ParticleFilter3D, estimate_pixel_noise, rts_smooth
 from demograsp.tracking.skin import find_hand
+
+
 
 CSV_COLUMNS = ("frame", "t", "x", "y", "z", "confidence", "lost_left", "lost_right",
                "lx", "ly", "rx", "ry")
@@ -251,7 +264,10 @@ class StereoHandTracker:
                  noise_window: int = 50, correspondence: str = "centroid",
                  match_search: int = 24, min_match: float = 0.3, reseed_after: int = 2,
                  reseed_min: float = 0.5, reseed_depth: float = 0.3,
-                 max_speed: float = 3.0, max_jump_frames: int = 12) -> None:
+                 max_speed: float = 3.0, max_jump_frames: int = 12,
+                 workspace: tuple | None = None, reinit_outside: int = 3,
+                 reacquire_min: float = 0.45, keep_model_frames: int = 25,
+                 static_frames: int = 8, motion_gap: int = 4) -> None:
         if correspondence not in ("match", "centroid"):
             raise ValueError(f"correspondence must be 'match' or 'centroid', not "
                              f"{correspondence!r}")
@@ -265,6 +281,19 @@ class StereoHandTracker:
         self.reseeds = 0
         self.max_speed = float(max_speed)
         self.max_jump_frames = int(max_jump_frames)
+        self.workspace = None if workspace is None else np.asarray(workspace, float).reshape(3, 2)
+        self.reinit_outside = int(reinit_outside)
+        self.reacquire_min = float(reacquire_min)
+        self.keep_model_frames = int(keep_model_frames)
+        self._restarts = 0
+        self.static_frames = int(static_frames)
+        self.motion_gap = int(motion_gap)
+        self._grays: tuple[deque, deque] = (deque(maxlen=self.motion_gap + 1),
+                                            deque(maxlen=self.motion_gap + 1))
+        self._static = 0
+        self.static_restarts = 0
+        self.reacquisitions = 0
+        self._outside = 0
         self._last_p: np.ndarray | None = None
         self._since_p = 0
         self._jumps = 0
@@ -306,6 +335,24 @@ class StereoHandTracker:
         rights = [right] if isinstance(right, np.ndarray) else list(right)
         det_l = _Given(*init_left) if init_left is not None else find_hand(lefts)
         det_r = _Given(*init_right) if init_right is not None else find_hand(rights)
+        if (self.workspace is not None and self.left_tracker is not None
+                and self._restarts < self.keep_model_frames
+                and init_left is None and init_right is None):
+            # lost after a good start: look for the hand with the models of the initial hand
+            # (the detections only add candidates) -- a new model from a detection made
+            # during a fast reach may be the arm or the table, and sticks there
+            self._restarts += 1
+            found = self._reacquire(lefts[-1], rights[-1],
+                                    tuple(() if d is None else (d.center,) for d in
+                                          (det_l, det_r)))
+            if found is None:
+                self.last_rejection = "hand not re-acquired with the initial models"
+                return self._not_started()
+            self._one_lost = [0, 0]
+            self.started = True
+            self._both_lost = 0
+            self._restarts = 0
+            return self._combine(found[0], found[1], lefts[-1], rights[-1], reinit=True)
         if det_l is None or det_r is None:
             self.last_rejection = "no skin blob in " + " and ".join(
                 v for v, d in (("left", det_l), ("right", det_r)) if d is None)
@@ -326,7 +373,10 @@ class StereoHandTracker:
             q.clear()
         self._one_lost = [0, 0]
         self._last_p, self._since_p, self._jumps = None, 0, 0
+        self._outside = 0
         self.started = True
+        self.reacquisitions = 0
+        self._restarts = 0
         self._both_lost = 0
         self.last_rejection = ""
         return self._combine(st_l, st_r, lefts[-1], rights[-1], reinit=True)
@@ -345,7 +395,19 @@ class StereoHandTracker:
             p = self.camera.triangulate(np.reshape(c_l, (1, 2)), np.reshape(c_r, (1, 2)))[0]
         if not (self.depth_range[0] <= p[2] <= self.depth_range[1]):
             return False, f"triangulated depth {p[2]:.2f} m outside {self.depth_range}", epi
+        if not self.in_workspace(p):
+            return False, "triangulated point outside the workspace", epi
         return True, "", epi
+
+    def in_workspace(self, p_left: np.ndarray) -> bool:
+        """Is a left-camera point inside `workspace` (robot-frame box; True when unset)? The
+        demonstrating hand stays over the table below the face: a track that leaves the box
+        has jumped onto the face or the person's body."""
+        if self.workspace is None:
+            return True
+        q = apply_transform(self.robot_T_left, np.asarray(p_left, float).reshape(3))
+        return bool(np.all(np.isfinite(q)) and np.all(q >= self.workspace[:, 0])
+                    and np.all(q <= self.workspace[:, 1]))
 
     def _not_started(self) -> StereoState:
         nan3 = np.full(3, np.nan)
@@ -390,6 +452,50 @@ class StereoHandTracker:
             return None
         return st if not st.lost else None
 
+    def _reacquire(self, left: np.ndarray, right: np.ndarray, extra: tuple = ((), ())
+                   ) -> tuple[TrackState, TrackState, np.ndarray] | None:
+        """Both views lost or off the workspace: look for the hand in both views at once with
+        the trackers' existing hand models (the model from the initial hand, not a new skin
+        detection that may pick the face or the arm). Candidates are peaks of each view's
+        weight image plus the last accepted position; a pair is kept when it is epipolar-
+        consistent, in the depth range and in the workspace; the best has the highest summed
+        score, less a penalty for its distance from the last accepted point. The trackers
+        restart there."""
+        lt, rt = self.left_tracker, self.right_tracker
+        if lt is None or rt is None or lt.model_ is None or rt.model_ is None:
+            return None
+        seeds = [[], []]
+        for v, (tr, fr) in enumerate(((lt, left), (rt, right))):
+            cs = list(tr.candidates(fr)) + [np.asarray(c, float) for c in extra[v]]
+            if self._last_p is not None:
+                uv = self.camera.project(self._last_p[None], ("left", "right")[v])[0]
+                if np.all(np.isfinite(uv)):
+                    cs.append(np.asarray(uv, float))
+            for c in cs:
+                st = tr.relocate(fr, c)
+                if st.score >= self.reacquire_min:
+                    seeds[v].append(st)
+        best, best_score = None, -np.inf
+        for a in seeds[0]:
+            for b in seeds[1]:
+                ok, _why, _epi = self._consistent(a.center, b.center,
+                                                  self._tolerance(a.cov, b.cov))
+                if not ok:
+                    continue
+                p = self.camera.triangulate(a.center[None], b.center[None])[0]
+                sc = a.score + b.score
+                if self._last_p is not None:
+                    sc -= float(np.linalg.norm(p - self._last_p))
+                if sc > best_score:
+                    best, best_score = (a, b, p), sc
+        if best is None:
+            return None
+        lt.accept(best[0])
+        rt.accept(best[1])
+        self._last_p, self._since_p, self._jumps = best[2].copy(), 0, 0
+        self._outside = 0
+        return best
+
     # ------------------------------------------------------------------ tracking
     def update(self, left: np.ndarray, right: np.ndarray) -> StereoState:
         """Track one stereo pair (after a successful `start`)."""
@@ -397,7 +503,43 @@ class StereoHandTracker:
             raise RuntimeError("call start() (and check .started) before update()")
         st_l = self.left_tracker.update(left)
         st_r = self.right_tracker.update(right)
-        return self._combine(st_l, st_r, left, right, reinit=False)
+        out = self._combine(st_l, st_r, left, right, reinit=False)
+        if self.workspace is not None and self.static_frames > 0 and self.started:
+            self._check_static(left, right, out)
+        return out
+
+    def _check_static(self, left: np.ndarray, right: np.ndarray, st: StereoState) -> None:
+        """Loss detector for a track stuck on a static thing (the table, a bottle cap) while the
+        hand moves elsewhere: in both views the densest frame change over the last
+        `motion_gap` frames is far (> 3 motion sigmas) from the tracked centre and the
+        tracked region itself hardly changes (< a quarter of that density). After
+        `static_frames` such frames in a row the trackers and their models are dropped and
+        the next frames start afresh (skin/motion initialisation)."""
+        import cv2
+
+        stuck = [False, False]
+        for v, (fr, ts) in enumerate(((left, st.left), (right, st.right))):
+            g = cv2.cvtColor(np.ascontiguousarray(fr), cv2.COLOR_BGR2GRAY)
+            q = self._grays[v]
+            q.append(g)
+            if len(q) < q.maxlen or ts is None:
+                continue
+            H, W = g.shape
+            sig = max(2.0, 0.025 * min(H, W))
+            moving = (cv2.absdiff(g, q[0]) > 12).astype(np.float32)
+            dens = cv2.GaussianBlur(moving, (0, 0), sig)
+            iy, ix = np.unravel_index(int(np.argmax(dens)), dens.shape)
+            peak = float(dens[iy, ix])
+            cx = int(np.clip(round(ts.center[0]), 0, W - 1))
+            cy = int(np.clip(round(ts.center[1]), 0, H - 1))
+            far = np.hypot(ix - ts.center[0], iy - ts.center[1]) > 3 * sig
+            stuck[v] = peak > 0.15 and far and float(dens[cy, cx]) < 0.25 * peak
+        self._static = self._static + 1 if all(stuck) else 0
+        if self._static >= self.static_frames:
+            self.started = False
+            self.left_tracker = self.right_tracker = None
+            self._static = 0
+            self.static_restarts += 1
 
     def _combine(self, st_l: TrackState, st_r: TrackState, left: np.ndarray,
                  right: np.ndarray, reinit: bool) -> StereoState:
@@ -447,9 +589,20 @@ class StereoHandTracker:
         raw_left = np.full(3, np.nan)
         if not lost_l and not lost_r:
             raw_left = self.camera.triangulate(st_l.center[None], uv_r[None])[0]
-            if not self._plausible(raw_left):
+            if not self.in_workspace(raw_left):
+                self._outside += 1
                 lost_l = lost_r = True
                 raw_left = np.full(3, np.nan)
+            elif not self._plausible(raw_left):
+                lost_l = lost_r = True
+                raw_left = np.full(3, np.nan)
+        if lost_l and lost_r and self.workspace is not None:
+            found = self._reacquire(left, right)
+            if found is not None:
+                st_l, st_r, raw_left = found
+                uv_r = st_r.center
+                lost_l = lost_r = False
+                self.reacquisitions += 1
         self._since_p += 1
         self._both_lost = self._both_lost + 1 if (lost_l and lost_r) else 0
         conf = 0.0
@@ -476,7 +629,10 @@ class StereoHandTracker:
             p_left = raw_left
             conf = 0.0 if not np.all(np.isfinite(raw_left)) else \
                 float(0.5 * (st_l.score + st_r.score))
-        if self._both_lost >= self.reinit_after:
+        if not (lost_l and lost_r):
+            self._outside = 0
+        if self._both_lost >= self.reinit_after or (self.workspace is not None and
+                                                    self._outside >= self.reinit_outside):
             self.started = False          # the caller runs `start` again on the next frames
         p_robot = apply_transform(self.robot_T_left, p_left)
         p_raw = apply_transform(self.robot_T_left, raw_left)
@@ -651,7 +807,8 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                     progress: bool = True, smooth: bool = True, keep_states: bool = True,
                     init_frames: int = 5, max_frames: int | None = None,
                     pixel_sigma: float | str = "auto", filter_kw: dict | None = None,
-                    init: str = "skin", **kw) -> HandTrack:
+                    init: str = "skin", workspace: tuple | str | None = "auto",
+                    palm_offset: np.ndarray | str | None = "auto", **kw) -> HandTrack:
     """Track the hand through a recording folder (Recording.open) -> HandTrack.
 
     Both views are tracked first (two EM-shift trackers, skin initialisation with the epipolar
@@ -661,8 +818,15 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     offline). `init_frames`: how many recent frames skin initialisation compares to find the
     moving hand. `init="truth"` (studio recordings only) starts both trackers from the true
     hand-mask ellipses of truth/frames.csv instead of skin detection: it separates the 3D
-    stage's accuracy from initialisation failures in benchmarks. Other keywords go to
-    `StereoHandTracker`.
+    stage's accuracy from initialisation failures in benchmarks. `workspace` (robot-frame box
+    the hand must stay in), `palm_offset` (left-camera frame, m, added to the filtered
+    output: the tracked point is the matched visible blob centre, not the palm centre the
+    learner wants; `HandTrack.offset` holds it in the robot frame): "auto" takes them from the
+    recording's `tracking_hints` (none when absent), None turns them off, or give them. The
+    hints may also set `correspondence` ("match": the left hand region found in the right
+    image, the same pixels in both views — two centroids of two segmentations differ by
+    about a pixel of disparity, several cm in depth), `match_search` and
+    `init_wait_frames`. Other keywords go to `StereoHandTracker`.
     """
     from demograsp.recording import Recording
 
@@ -673,8 +837,22 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     n = rec.n_frames if max_frames is None else min(rec.n_frames, int(max_frames))
     if n <= 0:
         raise RecordingError("recording has no frames", path)
+    hints = tracking_hints(rec.meta, rec.path / "recording.json")
+    if isinstance(workspace, str):
+        if workspace != "auto":
+            raise ValueError(f"workspace must be 'auto', a box or None, not {workspace!r}")
+        workspace = hints.get("workspace_robot")
+    if isinstance(palm_offset, str):
+        if palm_offset != "auto":
+            raise ValueError(f"palm_offset must be 'auto', a 3-vector or None, not "
+                             f"{palm_offset!r}")
+        palm_offset = hints.get("palm_offset_left")
+    for key in ("correspondence", "match_search"):
+        if key in hints:
+            kw.setdefault(key, hints[key])
+    wait_frames = int(hints.get("init_wait_frames", 0))
     tracker = StereoHandTracker(rec.camera, rec.robot_T_left, features=features, filter=False,
-                                fps=rec.fps, **kw)
+                                fps=rec.fps, workspace=workspace, **kw)
     Praw = np.full((n, 3), np.nan)
     conf_raw = np.zeros(n)
     lost_l = np.ones(n, bool)
@@ -702,6 +880,9 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                     bar(i + 1)
                     continue
                 st = tracker.start(list(recent_l), list(recent_r), given[0][i], given[1][i])
+            elif i + 1 < wait_frames:
+                bar(i + 1)    # over a skin-coloured table the hand is found by motion
+                continue
             else:
                 st = tracker.start(list(recent_l), list(recent_r))
             restarts[i] = st.started
@@ -726,11 +907,43 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                                         rec.robot_T_left, pixel_sigma=pixel_sigma,
                                         smooth=smooth, restarts=restarts,
                                         **(filter_kw or {}))
-    return HandTrack(frame=np.arange(n), t=np.arange(n) / rec.fps, p_robot=P,
+    off_robot = np.zeros(3)
+    if palm_offset is not None and not raw:
+        off_left = np.asarray(palm_offset, float).reshape(3)
+        off_robot = np.asarray(rec.robot_T_left, float)[:3, :3] @ off_left
+        P = P + off_robot
+    return HandTrack(frame=np.arange(n), t=np.arange(n) / rec.fps, p_robot=P, offset=off_robot,
                      confidence=conf, lost_left=lost_l, lost_right=lost_r, centers_left=cl,
                      centers_right=cr, scores_left=sl, scores_right=sr, p_raw_robot=Praw,
                      right_measured=mr, match_score=ms, states_left=states_l if keep_states else [],
                      states_right=states_r if keep_states else [], raw=raw)
+
+
+def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
+    """What a recording says about its own scene for the tracker (`recording.json` key
+    `tracking`, all optional): `workspace_robot` [[x0, x1], [y0, y1], [z0, z1]] (where the hand
+    can be, robot frame), `palm_offset_left` [dx, dy, dz] (tracked blob centre -> palm centre,
+    left-camera frame, m — a hand-model calibration measured on other recordings),
+    `correspondence` ("match"|"centroid"), `match_search` (px), `init_wait_frames` (frames to
+    collect before skin initialisation, so the hand is found by motion)."""
+    from demograsp.errors import RecordingError
+
+    h = (meta or {}).get("tracking") or {}
+    if not isinstance(h, dict):
+        raise RecordingError("field 'tracking' must be an object", source)
+    out = dict(h)
+    if "workspace_robot" in out:
+        ws = np.asarray(out["workspace_robot"], float)
+        if ws.shape != (3, 2):
+            raise RecordingError("tracking.workspace_robot must be [[x0,x1],[y0,y1],[z0,z1]]",
+                                 source)
+        out["workspace_robot"] = ws
+    if "palm_offset_left" in out:
+        off = np.asarray(out["palm_offset_left"], float)
+        if off.shape != (3,):
+            raise RecordingError("tracking.palm_offset_left must be [dx, dy, dz]", source)
+        out["palm_offset_left"] = off
+    return out
 
 
 def _truth_ellipses(rec) -> tuple[list, list, np.ndarray]:

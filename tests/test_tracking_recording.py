@@ -1,0 +1,67 @@
+"""The 3D hand track over a whole rendered studio recording, against its ground truth.
+
+Regression for the failure seen on the studio recordings (3D RMSE 10-58 cm, nothing flagged
+lost): skin initialisation over the skin-coloured wooden table started on the table, and
+during the reach both 2D trackers jumped onto the demonstrator's face (same skin colour, an
+epipolar-consistent 3D point) and stayed there. The recording is rendered fresh here (one
+demonstration, 320x240); truth is used only to measure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from demograsp.recording import Recording
+from demograsp.synth.studio import render_recording
+from demograsp.scene import hand_workspace
+from demograsp.tracking.stereo import track_recording
+
+
+def demo_errors(path, track) -> tuple[np.ndarray, np.ndarray]:
+    """3D error (m) on the frames between each demonstration's start and stop, and at stop."""
+    truth = Recording.open(path).truth()
+    f, d = truth.frames, truth.demos
+    n = len(track.p_robot)
+    xyz = np.c_[f["x"], f["y"], f["z"]][:n].astype(float)
+    t = np.asarray(f["t"][:n], float)
+    err = np.linalg.norm(track.p_robot - xyz, axis=1)
+    err = np.where(np.isfinite(err), err, np.inf)        # unknown counts as wrong
+    inside = np.zeros(n, bool)
+    ends = []
+    for a, b in zip(np.asarray(d["start_s"], float), np.asarray(d["stop_s"], float)):
+        inside |= (t >= a) & (t <= b)
+        ends.append(err[int(np.argmin(np.abs(t - b)))])
+    return err[inside], np.array(ends)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec") / "box"
+    render_recording(out, object="box", demos=1, seed=99, size=(320, 240), progress=False)
+    return out
+
+
+def test_whole_recording_track_follows_the_hand(recording):
+    track = track_recording(recording, progress=False, keep_states=False)
+    err, ends = demo_errors(recording, track)
+    assert err.size > 20
+    assert np.median(err) <= 0.03, f"median 3D error {np.median(err):.3f} m"
+    assert np.percentile(err, 95) <= 0.07, f"95th percentile {np.percentile(err, 95):.3f} m"
+    assert np.all(ends <= 0.04), f"error at stop {ends}"
+    # the output stays where a hand can be: over the table, below the face
+    ws = np.asarray(hand_workspace())
+    p = track.p_robot[np.all(np.isfinite(track.p_robot), axis=1)]
+    assert np.all((p >= ws[:, 0] - 0.05) & (p <= ws[:, 1] + 0.05))
+
+
+def test_the_stereo_stage_options_matter(recording):
+    """The same recording with the workspace check, the matched pairing and the palm offset
+    off (the old pipeline apart from initialisation) is worse: they are what bring the
+    track to the palm centre."""
+    good = track_recording(recording, progress=False, keep_states=False)
+    old = track_recording(recording, progress=False, keep_states=False, workspace=None,
+                          correspondence="centroid", palm_offset=None)
+    e_good, _ = demo_errors(recording, good)
+    e_old, _ = demo_errors(recording, old)
+    assert np.median(e_good) < np.median(e_old)
