@@ -72,8 +72,10 @@ def reachable_mask(reachable: Reachable, points: np.ndarray) -> np.ndarray:
 
 def robot_reachable() -> Reachable:
     """The robot stage's reachability test (`demograsp.robot.arm.reachable`), imported lazily."""
-    try:
-        from demograsp.robot import arm  # noqa: PLC0415 - optional stage
+    import importlib
+
+    try:       # import_module, not `from demograsp.robot import arm`: honours sys.modules
+        arm = importlib.import_module("demograsp.robot.arm")
     except ImportError as exc:
         raise DemograspError(f"--reward reach needs the robot stage (demograsp.robot.arm), "
                              f"which is not available ({exc})") from None
