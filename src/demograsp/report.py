@@ -24,7 +24,8 @@ border-radius:4px} figcaption{color:#555;font-size:.92rem;margin-top:.3rem}
 table{border-collapse:collapse;margin:1rem 0;font-size:.92rem} th,td{border:1px solid #ccc;
 padding:.3rem .6rem;text-align:right} th{background:#f3f3f3} td:first-child,th:first-child{
 text-align:left} .ok{color:#17702a;font-weight:600} .bad{color:#b00020;font-weight:600}
-.grid{display:grid;grid-template-columns:repeat(auto-fit,minmax(300px,1fr));gap:1rem}
+.grid{display:grid;grid-template-columns:repeat(auto-fit,minmax(300px,1fr));gap:1rem;
+align-items:start}
 .note{background:#f7f7f2;border-left:4px solid #cc9;padding:.5rem 1rem}
 """
 
@@ -62,9 +63,12 @@ class Report:
         self.parts.append(f'<figure><img alt="{html.escape(caption)}" src="{png_data_uri(png)}">'
                           f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
-    def figures(self, items: list[tuple[bytes | str | Path, str]]) -> None:
-        """Several figures side by side."""
-        self.parts.append('<div class="grid">')
+    def figures(self, items: list[tuple[bytes | str | Path, str]],
+                widths: list[int] | None = None) -> None:
+        """Several figures side by side (`widths`: relative column widths)."""
+        style = "" if not widths else \
+            f' style="grid-template-columns:{" ".join(f"{int(w)}fr" for w in widths)}"'
+        self.parts.append(f'<div class="grid"{style}>')
         for image, caption in items:
             self.figure(image, caption)
         self.parts.append("</div>")

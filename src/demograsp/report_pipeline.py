@@ -117,13 +117,16 @@ def write_pipeline_report(result, recordings: Sequence[Path], title: str = "demo
                    "right grasp"], rows)
 
     # Fig. 4: colour vs colour+texture over wood
-    figs = _tracking_figure(recordings)
-    if figs is not None:
-        rep.heading("Fig. 4 — colour vs colour+texture tracking over wood")
-        rep.figure(figs[0], "Top: colour-only (hue x saturation) histogram; bottom: colour + "
-                            "LBP texture, same frames, same start.")
-        rep.figure(figs[1], "The colour+texture tracker's step-2 weight images of the hand "
-                            "region (Fig. 5, middle column).")
+    rep.heading("Fig. 4 — colour vs colour+texture tracking over wood")
+    rep.text("The 2D tracker alone (one view, no stereo checks), started on the hand at the "
+             "first demonstration's start, with each feature set; its own loss detection and "
+             "re-acquisition are in play. Top rows: colour only (hue x saturation); bottom "
+             "rows: colour + LBP texture. Beside each: the colour+texture tracker's step-2 "
+             "weight images (Fig. 5, middle column).")
+    for rec in recordings[:3]:
+        fig4, fig5 = _tracking_figure(rec)
+        rep.figures([(fig4, f"{Path(rec).name}: colour (top) vs colour+texture (bottom)"),
+                     (fig5, f"{Path(rec).name}: weight images")], widths=[3, 1])
 
     fig5 = posture_figure(rec_dirs, demo_files)
     if fig5 is not None:
@@ -157,19 +160,20 @@ def write_pipeline_report(result, recordings: Sequence[Path], title: str = "demo
     return rep.write(out / "report.html")
 
 
-def _tracking_figure(recordings: Sequence[Path]) -> tuple[bytes, bytes] | None:
-    """Figs. 4 and 5 (middle column) of the tracker on the first seconds of a recording."""
+def _tracking_figure(recording: Path) -> tuple[bytes, bytes]:
+    """Figs. 4 and 5 (middle column) of the 2D tracker alone, over a recording's first
+    demonstration (from the truth's start when the recording has truth)."""
     from demograsp.recording import Recording
     from demograsp.tracking.figures import make_figures
 
-    rec = Recording.open(recordings[0])
+    rec = Recording.open(recording)
     start, n = 0, 100
     if rec.has_truth:                # the first demonstration: the hand crosses the table
         d = rec.truth().demos
         start = int(round(float(d["start_s"][0]) * rec.fps))
         n = int(round((float(d["stop_s"][0]) - float(d["start_s"][0])) * rec.fps)) + 10
     with tempfile.TemporaryDirectory() as d:
-        fig4, fig5 = make_figures(str(recordings[0]), d, n_frames=n, n_show=3, start=start)
+        fig4, fig5 = make_figures(str(recording), d, n_frames=n, n_show=3, start=start)
         return fig4.read_bytes(), fig5.read_bytes()
 
 
