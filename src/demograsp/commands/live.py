@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -31,19 +30,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from demograsp.errors import DemograspError
     from demograsp.geometry.camera import StereoCamera
+    from demograsp.geometry.transforms import load_transform
     from demograsp.io import write_csv
     from demograsp.live import track_stream
     from demograsp.recording import open_stereo
 
     camera = StereoCamera.load(args.calibration)
-    robot_T_left = None
-    if args.robot_T_left is not None:
-        try:
-            robot_T_left = np.asarray(json.loads(args.robot_T_left.read_text()), float)
-        except (OSError, json.JSONDecodeError, ValueError) as exc:
-            raise DemograspError(f"cannot read a 4x4 matrix ({exc})", args.robot_T_left) from None
+    robot_T_left = None if args.robot_T_left is None else load_transform(args.robot_T_left)
     stereo = open_stereo(args.left, args.right, fps=args.fps)
 
     def show(i, t, st):

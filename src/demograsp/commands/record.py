@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
-
-import numpy as np
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,21 +30,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from demograsp.errors import DemograspError
     from demograsp.geometry.camera import StereoCamera
+    from demograsp.geometry.transforms import load_transform
     from demograsp.io import read_wav
     from demograsp.live import ReplayMicrophone, SoundDeviceMicrophone, record
     from demograsp.recording import open_stereo
 
     camera = StereoCamera.load(args.calibration)
-    robot_T_left = None
-    if args.robot_T_left is not None:
-        try:
-            robot_T_left = np.asarray(json.loads(args.robot_T_left.read_text()), float)
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DemograspError(f"cannot read a 4x4 matrix ({exc})", args.robot_T_left) from None
-        if robot_T_left.shape != (4, 4):
-            raise DemograspError("robot_T_left must be a 4x4 nested list", args.robot_T_left)
+    robot_T_left = None if args.robot_T_left is None else load_transform(args.robot_T_left)
     stereo = open_stereo(args.left, args.right, fps=args.fps)
     mic = None
     if args.mic_replay is not None:

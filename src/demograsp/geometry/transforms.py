@@ -44,3 +44,19 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0,
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return make_transform(np.stack([x, y, z], axis=1), eye)
+
+
+def load_transform(path) -> np.ndarray:
+    """A 4x4 transform from a JSON file holding a nested list (e.g. `robot_T_left`)."""
+    import json
+    from pathlib import Path
+
+    from demograsp.errors import DemograspError
+
+    try:
+        T = np.asarray(json.loads(Path(path).read_text()), float)
+    except (OSError, ValueError) as exc:     # JSONDecodeError is a ValueError
+        raise DemograspError(f"cannot read a 4x4 matrix ({exc})", path) from None
+    if T.shape != (4, 4):
+        raise DemograspError("must hold a 4x4 nested list", path)
+    return T
