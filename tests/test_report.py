@@ -41,16 +41,22 @@ def test_report_is_self_contained(tmp_path):
     assert "src=\"http" not in text and "<script" not in text
 
 
-@pytest.mark.skipif(_chromium() is None, reason="needs Debian's chromium (.ci/run installs it)")
-def test_report_opens_in_headless_chromium(tmp_path):
-    path = _sample_report(tmp_path)
+def screenshot_console(path, tmp_path, size="1100,900"):
+    """Open `path` in headless Chromium: (screenshot path, console lines)."""
     shot = tmp_path / "shot.png"
     cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
            "--no-first-run", "--disable-background-networking", "--disable-component-update",
            "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr",
-           "--v=0", f"--screenshot={shot}", "--window-size=1100,900", path.as_uri()]
+           "--v=0", f"--screenshot={shot}", f"--window-size={size}", path.as_uri()]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
                          env={**os.environ, "HOME": str(tmp_path)})
-    assert shot.is_file() and shot.stat().st_size > 5000, res.stderr[-2000:]
-    console = [ln for ln in res.stderr.splitlines() if "CONSOLE" in ln]
+    assert shot.is_file(), res.stderr[-2000:]
+    return shot, [ln for ln in res.stderr.splitlines() if "CONSOLE" in ln]
+
+
+@pytest.mark.skipif(_chromium() is None, reason="needs Debian's chromium (.ci/run installs it)")
+def test_report_opens_in_headless_chromium(tmp_path):
+    path = _sample_report(tmp_path)
+    shot, console = screenshot_console(path, tmp_path)
+    assert shot.stat().st_size > 5000
     assert not console, console
