@@ -76,13 +76,19 @@ def ensure_studio(folder: Path, n: int, demos: int) -> list[Path]:
     return recs[:n] if n else recs
 
 
+# training views like the head camera's (see objects.py / pipeline.build_studio_objects_db)
+VIEW_RECIPE = dict(cylinder_views=24, elevation_deg=(35.0, 55.0), distance_scale=(1.6, 1.9),
+                   resample=2.0)
+
+
 def studio(recs: list[Path], frames_per_rec: int, views_dir: Path, n_views: int) -> dict:
-    from demograsp.objects import ObjectDatabase, locate_objects, nearest_object
+    from demograsp.objects import (ObjectDatabase, locate_in_recording, locate_objects,
+                                   nearest_object)
     from demograsp.recording import Recording
     from demograsp.synth.objects_views import write_object_views
 
     if not any(views_dir.glob("*/*.png")):
-        write_object_views(views_dir, n_views=n_views)
+        write_object_views(views_dir, n_views=n_views, **VIEW_RECIPE)
     db = ObjectDatabase(Path(tempfile.mkdtemp()) / "db")
     for d in sorted(p for p in views_dir.iterdir() if p.is_dir()):
         db.add(d.name, sorted(d.glob("*.png")))
@@ -90,6 +96,7 @@ def studio(recs: list[Path], frames_per_rec: int, views_dir: Path, n_views: int)
     errs: dict[str, list[float]] = {}
     times = []
     assigned = total = 0
+    per_rec: dict[str, dict[str, float | None]] = {}
     for r in recs:
         rec = Recording.open(r)
         tr = rec.truth()
@@ -97,7 +104,11 @@ def studio(recs: list[Path], frames_per_rec: int, views_dir: Path, n_views: int)
         truth_xyz = {n: np.array([tr.objects[k][i] for k in "xyz"]) for i, n in enumerate(names)}
         idx = np.unique(np.linspace(0, rec.n_frames - 1, frames_per_rec).round().astype(int))
         L, R = rec.read_frames(list(idx))
-        first = None
+        first = locate_in_recording(rec, db)           # the pipeline's way: rest frames
+        per_rec[r.name] = {n: None for n in names}
+        for l in first:
+            if l.name in truth_xyz:
+                per_rec[r.name][l.name] = float(np.hypot(*(l.position - truth_xyz[l.name])[:2]))
         for j, (a, b) in enumerate(zip(L, R)):
             t = time.perf_counter()
             locs = locate_objects(a, b, rec.camera, rec.robot_T_left, db)
@@ -113,8 +124,6 @@ def studio(recs: list[Path], frames_per_rec: int, views_dir: Path, n_views: int)
                         continue
                 fp += 1
             fn += len(set(names) - seen)
-            if j == 0:
-                first = locs
         # demonstration -> object: the objects located in the first frame, the true hand
         # position at "stop"
         F = tr.frames
@@ -131,7 +140,7 @@ def studio(recs: list[Path], frames_per_rec: int, views_dir: Path, n_views: int)
             "err_p90_m": float(np.percentile(all_e, 90)) if all_e.size else float("nan"),
             "err_max_m": float(all_e.max()) if all_e.size else float("nan"),
             "err_by_object_m": {k: float(np.median(v)) for k, v in errs.items()},
-            "demos_assigned": assigned, "demos": total,
+            "demos_assigned": assigned, "demos": total, "rest_xy_err_m": per_rec,
             "ms_per_frame": 1000 * float(np.median(times)) if times else float("nan")}
 
 
@@ -143,7 +152,8 @@ def main(argv=None) -> int:
     ap.add_argument("--render", type=int, default=None,
                     help="how many recordings to use (rendered when missing)")
     ap.add_argument("--frames", type=int, default=None, help="frames looked at per recording")
-    ap.add_argument("--views", type=int, default=16, help="training views per object")
+    ap.add_argument("--views", type=int, default=8, help="training views per box object "
+                    "(cylinders: 24)")
     ap.add_argument("--json", metavar="OUT")
     args = ap.parse_args(argv)
     n = args.render if args.render is not None else (3 if args.quick else 0)
@@ -157,7 +167,7 @@ def main(argv=None) -> int:
     recs = ensure_studio(Path(args.studio), n if n else 0, 2)
     if not recs:
         recs = ensure_studio(Path(args.studio), 3, 2)
-    views = Path(args.studio) / "_object_views"
+    views = Path(args.studio) / "_object_views_v2"
     res["studio"] = studio(recs, frames, views, args.views)
     s = res["studio"]
     print(f"studio: {s['recordings']} recordings, {s['frames']} frames, "
@@ -169,6 +179,10 @@ def main(argv=None) -> int:
           f"{s['demos_assigned']:4d}/{s['demos']:<4d} {s['ms_per_frame']:9.0f}")
     print("  median error by object: " + ", ".join(f"{k} {100 * v:.2f} cm" for k, v in
                                                    sorted(s["err_by_object_m"].items())))
+    print("  located from the rest frames (locate_in_recording), x-y error:")
+    for name, row in s["rest_xy_err_m"].items():
+        print(f"    {name:24s} " + "  ".join(
+            f"{k} {'missed' if v is None else f'{100 * v:.1f} cm'}" for k, v in sorted(row.items())))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
     return 0

@@ -190,3 +190,90 @@ def test_cli_add_find_list(tmp_path, capsys):
     assert main(["objects", "find", str(tmp_path / "none.png"), "--db", str(db)]) == 2
     assert "none.png" in capsys.readouterr().err
     assert main(["objects", "list", "--db", str(tmp_path / "nodb")]) == 2
+
+
+# ---------------------------------------------------------------- studio recordings
+STUDIO_VIEWS = dict(n_views=8, cylinder_views=24, elevation_deg=(35.0, 55.0),
+                    distance_scale=(1.6, 1.9), resample=2.0)
+DEMO = Path(__file__).resolve().parents[1] / "src" / "demograsp" / "data" / "demo"
+
+
+@pytest.fixture(scope="module")
+def studio_db(tmp_path_factory):
+    """The studio's objects trained on head-camera-like rendered views (pipeline recipe)."""
+    from demograsp.synth.objects_views import write_object_views
+
+    root = tmp_path_factory.mktemp("studio_objects")
+    write_object_views(root / "views", seed=0, **STUDIO_VIEWS)
+    db = ObjectDatabase(root / "db")
+    for d in sorted(p for p in (root / "views").iterdir() if p.is_dir()):
+        db.add(d.name, sorted(d.glob("*.png")))
+    return db
+
+
+def test_object_views_parameters(tmp_path):
+    from demograsp.synth.objects_views import write_object_views
+    from demograsp.io import read_csv
+
+    paths = write_object_views(tmp_path / "a", n_views=2, cylinder_views=5,
+                               elevation_deg=(40, 45), objects=("bottle", "box"),
+                               size=(160, 120))
+    assert len(paths) == 7 and len(list((tmp_path / "a" / "bottle").glob("*.png"))) == 5
+    v = read_csv(tmp_path / "a" / "bottle" / "views.csv", required=("elevation_deg",))
+    assert np.all((v["elevation_deg"] >= 40) & (v["elevation_deg"] <= 45))
+    # resample: the same view with less fine detail (as a half-resolution camera sees it)
+    sharp = cv2.imread(str(paths[0]), cv2.IMREAD_GRAYSCALE).astype(float)
+    soft_p = write_object_views(tmp_path / "b", n_views=2, cylinder_views=5,
+                                elevation_deg=(40, 45), objects=("bottle",), size=(160, 120),
+                                resample=2.0)[0]
+    soft = cv2.imread(str(soft_p), cv2.IMREAD_GRAYSCALE).astype(float)
+    assert soft.shape == sharp.shape
+    lap = [np.abs(cv2.Laplacian(im, cv2.CV_64F)).mean() for im in (sharp, soft)]
+    assert lap[1] < 0.8 * lap[0]
+
+
+def _truth_xy(rec) -> dict[str, np.ndarray]:
+    o = rec.truth().objects
+    return {str(n): np.array([o["x"][i], o["y"][i]]) for i, n in enumerate(o["object"])}
+
+
+def test_studio_recording_all_objects_located(studio_db):
+    """Regression: the bottle (about 25x50 px at 320x240, a wrap-around label) used to be
+    missed; all three objects must be found and located within 2 cm (x, y) of the truth."""
+    from demograsp.objects import locate_in_recording, rest_frames
+    from demograsp.recording import Recording
+
+    rec = Recording.open(DEMO / "bottle")
+    assert len(rest_frames(rec)) > 1 and rest_frames(rec)[0] == 0
+    locs = locate_in_recording(rec, studio_db)
+    truth = _truth_xy(rec)
+    assert sorted(l.name for l in locs) == ["book", "bottle", "box"]
+    for l in locs:
+        assert np.hypot(l.x - truth[l.name][0], l.y - truth[l.name][1]) < 0.02, l.name
+
+
+def test_studio_object_painted_out_is_not_found(studio_db):
+    """No false detection: with the bottle painted out of both views (truth used only to
+    make the test image), neither the bottle nor any object is reported where it stood."""
+    from demograsp import scene
+    from demograsp.recording import Recording
+
+    rec = Recording.open(DEMO / "book")
+    truth = _truth_xy(rec)
+    L, R = rec.read_frames([0])
+    c = truth["bottle"]
+    ext = 0.06
+    P = np.array([[c[0] + dx, c[1] + dy, z] for dx in (-ext, ext) for dy in (-ext, ext)
+                  for z in (0.0, scene.object_spec("bottle").height + 0.02)])
+    lTr = invert_transform(rec.robot_T_left)
+    imgs = []
+    for view, im in (("left", L[0]), ("right", R[0])):
+        uv = rec.camera.project(apply_transform(lTr, P), view)
+        m = np.zeros(im.shape[:2], np.uint8)
+        cv2.fillConvexPoly(m, cv2.convexHull(uv.astype(np.int32)), 255)
+        imgs.append(cv2.inpaint(im, m, 5, cv2.INPAINT_TELEA))
+    locs = locate_objects(imgs[0], imgs[1], rec.camera, rec.robot_T_left, studio_db)
+    assert "book" in [l.name for l in locs]
+    for l in locs:
+        assert l.name != "bottle"
+        assert np.hypot(l.x - c[0], l.y - c[1]) > 0.05

@@ -178,7 +178,7 @@ def view_images(recording, frames: Sequence[int]) -> dict:
 def extract_demonstrations(recording, objects_db=None, posture_model=None, track=None, *,
                            intervals=None, barrett_path: str | Path | None = None,
                            grasp_window_s: float = GRASP_WINDOW_S,
-                           object_frames: Sequence[int] = (0,), objects=None,
+                           object_frames: Sequence[int] | None = None, objects=None,
                            words: tuple[str, str] = ("start", "stop"),
                            views: Sequence[str] = ("left", "right"),
                            speech_method: str | None = None,
@@ -223,7 +223,7 @@ def extract_demonstrations(recording, objects_db=None, posture_model=None, track
         objects = locate_in_recording(rec, db, object_frames) if db is not None else []
         if db is not None and not objects:
             warnings.append(f"{rec.path}: no known object found in frame(s) "
-                            f"{list(object_frames)}")
+                            f"{'the rest frames' if object_frames is None else list(object_frames)}")
     n = len(track)
     P = np.asarray(track.p_robot, float)
     T = np.asarray(track.t, float)

@@ -3,10 +3,14 @@ Lowe, IJCV 2004).
 
 Each known object is a set of training views. Recognition matches the scene's SIFT
 descriptors against every view (Lowe's ratio test), fits a homography with RANSAC and calls the
-object found when enough matches agree (`min_inliers`). Location in 3D: the inlier keypoints
+object found when enough matches agree (`min_inliers`), or, for a small object with fewer
+(`min_inliers_3d`), when its keypoints triangulate onto its known upright shape (a 25-px
+bottle in a 320x240 frame gives 6-11 inliers). Location in 3D: the inlier keypoints
 of the left image are matched into the right image along the epipolar line and triangulated
 with the stereo calibration; the robust centre of those surface points, pushed back by the
-object's known half depth along the horizontal viewing direction, is the object's position.
+object's known half depth along the horizontal viewing direction, is the object's position
+(objects with a shape: the fitted upright shape's base centre). In a recording the objects
+are located in several rest frames before the hand comes in and the frames' consensus kept.
 
 Object database (a folder the user can copy, docs/formats/demonstrations.md):
     DB/<name>/*.png|*.jpg       training views of the object
@@ -36,8 +40,18 @@ CACHE_VERSION = 1
 
 RATIO = 0.75
 MIN_INLIERS = 12
+# A detection with fewer inliers than MIN_INLIERS (a small object: a bottle 25 px wide shows
+# a strip of its label, which gives 6-10 matches) is kept only when its stereo evidence
+# agrees with the object's known shape (`_verified_3d`): enough keypoints triangulate, in
+# front of the camera, onto the fitted upright shape standing on the table.
+MIN_INLIERS_3D = 6
+MIN_POINTS_3D = 5
 RANSAC_PX = 5.0
 SCENE_UPSCALE = 2.0
+# default frames for `locate_in_recording`: the first REST_S seconds (before the hand moves
+# in; a demonstrator says "start" first), every REST_STEP-th frame
+REST_S = 0.45
+REST_STEP = 2
 
 
 # --------------------------------------------------------------------------- features
@@ -463,14 +477,19 @@ def shape_sdf(q: np.ndarray, shape: str, size: Sequence[float]) -> np.ndarray:
 
 
 def fit_shape_pose(points_robot: np.ndarray, info: ObjectInfo, init_xy: np.ndarray,
-                   z: float | None = None) -> tuple[np.ndarray, float, float]:
+                   z: float | None = None, eye: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, float, float]:
     """Pose of an upright cylinder/box whose surface best explains the triangulated surface
     points (robust least squares on the signed distance). Returns (base centre (3,), yaw,
     median |distance| of the points to the fitted surface). Boxes: yaw modulo their symmetry
-    (pi/2 for a square footprint, else pi)."""
+    (pi/2 for a square footprint, else pi). `eye`: the camera's position (robot frame); the
+    seen points face it, so a cylinder's axis lies behind them, never in front (a strip of
+    points fits a circle centred on either side)."""
     from scipy.optimize import least_squares
 
     P = np.asarray(points_robot, float)
+    # one point per surface spot: SIFT gives several keypoints (orientations) at one place
+    P = P[np.sort(np.unique(np.round(P / 1e-4), axis=0, return_index=True)[1])]
     fit_z = z is None
     z0 = float(np.min(P[:, 2])) if fit_z else float(z)
     # a weak pull toward the points' footprint centroid: when only the top face is seen
@@ -501,13 +520,29 @@ def fit_shape_pose(points_robot: np.ndarray, info: ObjectInfo, init_xy: np.ndarr
 
     best = None
     yaws = np.radians([0.0, 30.0, 60.0, 90.0, 120.0, 150.0]) if info.shape == "box" else [None]
-    for y0 in yaws:
-        v0 = [init_xy[0], init_xy[1]] + ([y0] if y0 is not None else []) + \
+    starts = [np.asarray(init_xy, float)[:2]]
+    if info.shape == "cylinder":
+        # a narrow visible strip leaves the axis free along a circle: start round it too
+        a = np.radians(np.arange(0, 360, 60))
+        starts += list(starts[0] + 0.5 * float(info.size[0]) * np.c_[np.cos(a), np.sin(a)])
+    for y0, xy0 in ((y, c) for y in yaws for c in starts):
+        v0 = [xy0[0], xy0[1]] + ([y0] if y0 is not None else []) + \
             ([z0] if fit_z else [])
         r = least_squares(residual, v0, loss="soft_l1", f_scale=0.004, x_scale=0.05,
                           max_nfev=200)
+        if eye is not None and info.shape == "cylinder" and not _behind(r.x[:2], P, eye):
+            continue
         if best is None or r.cost < best.cost:
             best = r
+    if best is None:                      # every start ended in front: keep the given centre
+        best = least_squares(residual, [init_xy[0], init_xy[1]] + ([z0] if fit_z else []),
+                             loss="soft_l1", f_scale=0.004, x_scale=0.05, max_nfev=1)
+    # a redescending loss from there: a few points off the ideal shape (a bottle's shoulder
+    # and neck are narrower than its body) otherwise pull a fit from 6-10 points by cm
+    r = least_squares(residual, best.x, loss="cauchy", f_scale=0.004, x_scale=0.05,
+                      max_nfev=200)
+    if r.success and (eye is None or info.shape != "cylinder" or _behind(r.x[:2], P, eye)):
+        best = r
     v = best.x
     yaw = float(v[2]) if info.shape == "box" else 0.0
     if info.shape == "box":
@@ -516,6 +551,13 @@ def fit_shape_pose(points_robot: np.ndarray, info: ObjectInfo, init_xy: np.ndarr
     zz = float(v[-1]) if fit_z else z0
     err = float(np.median(np.abs(residual(v)[:-2])))
     return np.array([v[0], v[1], zz]), yaw, err
+
+
+def _behind(c_xy: np.ndarray, P: np.ndarray, eye: np.ndarray) -> bool:
+    """Is the axis c_xy farther from the eye (horizontally) than the median seen point?"""
+    e = np.asarray(eye, float)[:2]
+    return bool(np.hypot(*(np.asarray(c_xy)[:2] - e)) >
+                np.median(np.hypot(P[:, 0] - e[0], P[:, 1] - e[1])))
 
 
 def locate_detection(detection: Detection, right: np.ndarray, camera: StereoCamera,
@@ -576,7 +618,7 @@ def locate_detection(detection: Detection, right: np.ndarray, camera: StereoCame
     if nrm > 1e-9 and info.depth_m:
         centre = centre + info.depth_m * view / nrm
     if info.shape in ("cylinder", "box") and len(p_robot) >= 6:
-        centre, yaw, spread = fit_shape_pose(p_robot, info, centre[:2], info.z_m)
+        centre, yaw, spread = fit_shape_pose(p_robot, info, centre[:2], info.z_m, eye=eye)
     elif info.z_m is not None:
         centre[2] = info.z_m
     height = 0.0
@@ -605,39 +647,93 @@ def _yaw_from_points(p_robot: np.ndarray) -> float:
     return yaw
 
 
+def _verified_3d(loc: ObjectLocation, min_points: int = MIN_POINTS_3D) -> bool:
+    """Stereo evidence for a weak (few-inlier) detection: at least `min_points` inlier
+    keypoints triangulate, lie on the fitted upright shape (median surface distance under
+    1 cm) and between the table and the object's top. Random matches triangulate to
+    scattered depths and fail this; needs the object's shape (`ObjectInfo.shape`)."""
+    info = loc.info
+    if info is None or loc.height_m <= 0 or loc.n_points < min_points:
+        return False
+    if not np.isfinite(loc.spread_m) or loc.spread_m > 0.01:
+        return False
+    z = loc.points_robot[:, 2] - loc.z
+    inside = (z > -0.02) & (z < loc.height_m + 0.02)
+    return bool(inside.mean() >= 0.8)
+
+
+def _footprint_radius(loc: ObjectLocation) -> float:
+    info = loc.info
+    if info is None or not info.size:
+        return 0.0
+    if info.shape == "cylinder":
+        return float(info.size[0])
+    return 0.5 * float(min(info.size[0], info.size[1]))
+
+
 def locate_objects(left: np.ndarray, right: np.ndarray, camera: StereoCamera,
                    robot_T_left: np.ndarray, db: ObjectDatabase | Sequence[ObjectModel],
                    ratio: float = RATIO, min_inliers: int = MIN_INLIERS, seed: int = 0,
-                   upscale: float = SCENE_UPSCALE) -> list[ObjectLocation]:
-    """Find the known objects in the left image and locate each in the robot frame."""
+                   upscale: float = SCENE_UPSCALE, min_inliers_3d: int | None = MIN_INLIERS_3D
+                   ) -> list[ObjectLocation]:
+    """Find the known objects in the left image and locate each in the robot frame.
+
+    Detections with `min_inliers_3d` <= inliers < `min_inliers` are kept only when their
+    stereo points fit the object's shape (`_verified_3d`); None disables that. Two located
+    objects whose footprints overlap on the table cannot both be there: the one with fewer
+    inliers is dropped."""
     models = db.models() if isinstance(db, ObjectDatabase) else list(db)
     by_name = {m.name: m for m in models}
-    dets = find_objects(left, models, ratio, min_inliers, seed=seed, upscale=upscale)
+    low = min_inliers if min_inliers_3d is None else min(int(min_inliers_3d), min_inliers)
+    dets = find_objects(left, models, ratio, low, seed=seed, upscale=upscale)
     if not dets:
         return []
     rf = sift_features(right, upscale=upscale)
-    out = []
-    for det in dets:
+    out: list[ObjectLocation] = []
+    for det in dets:                                   # best (most inliers) first
         loc = locate_detection(det, right, camera, robot_T_left, by_name[det.name], rf,
-                               ratio=ratio, min_inliers=min_inliers)
-        if loc is not None:
-            out.append(loc)
+                               ratio=ratio, min_inliers=low)
+        if loc is None:
+            continue
+        if det.inliers < min_inliers and not _verified_3d(loc):
+            continue
+        if any(np.hypot(loc.x - o.x, loc.y - o.y) < _footprint_radius(loc)
+               + _footprint_radius(o) - 0.005 for o in out):
+            continue
+        out.append(loc)
     return out
 
 
+def rest_frames(recording, seconds: float = REST_S, step: int = REST_STEP) -> list[int]:
+    """The recording's first frames, before the hand comes in: every `step`-th frame of the
+    first `seconds` (at least frame 0)."""
+    n = max(1, min(int(recording.n_frames), int(round(seconds * float(recording.fps))) + 1))
+    return list(range(0, n, max(1, int(step))))
+
+
 def locate_in_recording(recording, db: ObjectDatabase | Sequence[ObjectModel],
-                        frames: Sequence[int] = (0,), **kw) -> list[ObjectLocation]:
-    """Locate the objects in a `Recording` from the first frame(s) (the table before the hand
-    comes in): for each object the location seen with the most inliers."""
+                        frames: Sequence[int] | None = None, **kw) -> list[ObjectLocation]:
+    """Locate the objects in a `Recording` from its first frames (the table before the hand
+    comes in; default `rest_frames`: several frames, as each frame's noise gives a small
+    object's few keypoints another chance): for each object, the location seen with the
+    most inliers."""
+    frames = rest_frames(recording) if frames is None else list(frames)
     L, R = recording.read_frames(list(frames))
-    best: dict[str, ObjectLocation] = {}
+    seen: dict[str, list[ObjectLocation]] = {}
     for left, right in zip(L, R):
         for loc in locate_objects(left, right, recording.camera, recording.robot_T_left, db,
                                   **kw):
-            cur = best.get(loc.name)
-            if cur is None or loc.detection.inliers > cur.detection.inliers:
-                best[loc.name] = loc
-    return sorted(best.values(), key=lambda l: l.name)
+            seen.setdefault(loc.name, []).append(loc)
+    return sorted((_consensus(v) for v in seen.values()), key=lambda l: l.name)
+
+
+def _consensus(locs: Sequence[ObjectLocation], tol_m: float = 0.015) -> ObjectLocation:
+    """Of one object's locations in several frames, the one with the most inliers among those
+    near the median position: one frame's bad fit is outvoted by the others."""
+    xy = np.array([[l.x, l.y] for l in locs])
+    d = np.linalg.norm(xy - np.median(xy, axis=0), axis=1)
+    near = [l for l, di in zip(locs, d) if di <= max(tol_m, float(np.min(d)))]
+    return max(near, key=lambda l: l.detection.inliers)
 
 
 def nearest_object(locations: Sequence[ObjectLocation], p_robot: np.ndarray

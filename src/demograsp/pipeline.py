@@ -32,14 +32,18 @@ class PipelineResult:
 
 
 # --------------------------------------------------------------------------- stages
-def build_studio_objects_db(folder: str | Path, views: int = 6, seed: int = 0) -> Path:
-    """An object database of the studio's objects, trained on rendered views of them."""
+def build_studio_objects_db(folder: str | Path, views: int = 8, seed: int = 0) -> Path:
+    """An object database of the studio's objects, trained on rendered views of them that
+    look like the robot head's view: 35-55 degrees down, small in the frame, detail resampled
+    to the scene's scale, and three times as many azimuths round the cylinder (its label
+    shows only a strip from any one side)."""
     from demograsp.objects import ObjectDatabase
     from demograsp.synth.objects_views import write_object_views
 
     folder = Path(folder)
     views_dir = folder.parent / f"{folder.name}-views"
-    write_object_views(views_dir, n_views=views, seed=seed)
+    write_object_views(views_dir, n_views=views, seed=seed, cylinder_views=3 * views,
+                       elevation_deg=(35.0, 55.0), distance_scale=(1.6, 1.9), resample=2.0)
     db = ObjectDatabase(folder)
     for d in sorted(p for p in views_dir.iterdir() if p.is_dir()):
         db.add(d.name, sorted(d.glob("*.png")), replace=True)
@@ -219,7 +223,7 @@ def run_pipeline(recordings: Sequence[str | Path], out: str | Path, *, objects_d
     if objects_db is None:
         db_dir = out / "objects"
         runner.run("objects", [db_dir], lambda: build_studio_objects_db(db_dir),
-                   key=runner.key_of("studio-objects-v1"))
+                   key=runner.key_of("studio-objects-v2"))
         objects_db = db_dir
     demo_files = []
     names = _unique_names(recordings)

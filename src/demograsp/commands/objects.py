@@ -38,7 +38,8 @@ def register(subparsers) -> None:
     lo = sub.add_parser("locate", help="locate the known objects of a recording in 3D")
     lo.add_argument("recording", metavar="RECORDING")
     lo.add_argument("--db", "--objects", dest="db", required=True, metavar="DIR")
-    lo.add_argument("--frames", default="0", help="frame indices to look at, e.g. 0,5")
+    lo.add_argument("--frames", default="", help="frame indices to look at, e.g. 0,5 "
+                    "(default: the rest frames before the hand moves)")
     lo.add_argument("--json", metavar="OUT", help="write the poses as JSON")
     lo.set_defaults(func=_locate)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
@@ -104,7 +105,7 @@ def _locate(args: argparse.Namespace) -> int:
     except ValueError:
         raise DemograspError(f"--frames must be comma-separated integers, not {args.frames!r}")
     locs = locate_in_recording(Recording.open(args.recording), ObjectDatabase.open(args.db),
-                               frames)
+                               frames or None)
     print(f"{'object':16s} {'x':>7s} {'y':>7s} {'z':>7s} {'yaw':>6s} {'points':>6s} inliers")
     for l in locs:
         print(f"{l.name:16s} {l.x:7.3f} {l.y:7.3f} {l.z:7.3f} {l.yaw:6.2f} {l.n_points:6d} "

@@ -41,10 +41,19 @@ def _object_world(name: str, size: tuple[int, int]) -> tuple[str, dict[str, byte
 
 
 def write_object_views(dir: str | Path, n_views: int = 8, size: tuple[int, int] = (640, 480),
-                       seed: int = 0, objects: tuple[str, ...] | None = None) -> list[Path]:
+                       seed: int = 0, objects: tuple[str, ...] | None = None,
+                       elevation_deg: tuple[float, float] = (25.0, 65.0),
+                       distance_scale: tuple[float, float] = (0.95, 1.25),
+                       cylinder_views: int | None = None,
+                       resample: float = 1.0) -> list[Path]:
     """Render `n_views` PNG training views of each studio object into DIR/<object>/; returns
     the written image paths. Viewpoints: azimuths evenly round plus a seeded jitter,
-    elevations 25-65 degrees, distance so the object fills about half the frame."""
+    elevations drawn from `elevation_deg`, distance `distance_scale` times the one at which
+    the object's largest extent fills the frame's height (1.0: fills it; 2.5: about 40 %).
+    `cylinder_views`: views of cylinders (a wrap-around label shows only a strip of itself
+    from any one side, so it needs more azimuths than a box); default `n_views`.
+    `resample` > 1: each view is shrunk by that factor and enlarged back (area, then
+    bicubic), so its detail matches a lower-resolution camera's frame enlarged for SIFT."""
     import mujoco
 
     out = Path(dir)
@@ -60,25 +69,33 @@ def write_object_views(dir: str | Path, n_views: int = 8, size: tuple[int, int] 
         extent = max(spec.size) if spec.shape == "box" else max(2 * spec.size[0], spec.size[1])
         folder = out / name
         folder.mkdir(parents=True, exist_ok=True)
-        az = np.linspace(0, 360, n_views, endpoint=False) + rng.uniform(-15, 15, n_views)
-        el = rng.uniform(25, 65, n_views)
-        dist = extent / np.tan(np.radians(20)) * rng.uniform(0.95, 1.25, n_views)
+        nv = int(cylinder_views or n_views) if spec.shape == "cylinder" else int(n_views)
+        jitter = min(15.0, 180.0 / nv)
+        az = np.linspace(0, 360, nv, endpoint=False) + rng.uniform(-jitter, jitter, nv)
+        el = rng.uniform(float(elevation_deg[0]), float(elevation_deg[1]), nv)
+        dist = extent / np.tan(np.radians(20)) * rng.uniform(float(distance_scale[0]),
+                                                            float(distance_scale[1]), nv)
         try:
-            for k in range(n_views):
+            for k in range(nv):
                 cam = mujoco.MjvCamera()
                 cam.type = mujoco.mjtCamera.mjCAMERA_FREE
                 cam.lookat[:] = (0.0, 0.0, spec.height / 2)
                 cam.azimuth, cam.elevation = float(az[k]), -float(el[k])
                 cam.distance = float(dist[k])
                 renderer.update_scene(data, camera=cam)
-                img = renderer.render()[:, :, ::-1]
+                img = np.ascontiguousarray(renderer.render()[:, :, ::-1])
+                if resample > 1.0:
+                    small = cv2.resize(img, (max(1, round(size[0] / resample)),
+                                             max(1, round(size[1] / resample))),
+                                       interpolation=cv2.INTER_AREA)
+                    img = cv2.resize(small, tuple(size), interpolation=cv2.INTER_CUBIC)
                 p = folder / f"view_{k:02d}.png"
                 with atomic_path(p) as tmp:
                     cv2.imwrite(str(tmp), img)
                 written.append(p)
         finally:
             renderer.close()
-        write_csv(folder / "views.csv", {"image": [f"view_{k:02d}.png" for k in range(n_views)],
+        write_csv(folder / "views.csv", {"image": [f"view_{k:02d}.png" for k in range(nv)],
                                          "azimuth_deg": az % 360, "elevation_deg": el,
                                          "distance_m": dist})
     return written
