@@ -118,11 +118,12 @@ def ensure_studio(folder: Path, quick: bool) -> tuple[list[Path], list[Path]]:
 
 
 def studio_bench(train: list[Path], test: list[Path], track: bool = True,
-                 augment: int = 3) -> list[dict]:
-    """Models trained on the true hand regions (the tracker's weights re-seeded on the true
-    ellipse; `augment` jittered copies), as the bundled model is. Tested on the true regions
-    (the posture stage alone) and, with `track`, on the tracked regions (the pipeline: weights
-    re-seeded on the tracked ellipse, pixels under it)."""
+                 augment: int = 0, train_regions: str = "track") -> list[dict]:
+    """Models trained on the tracked hand regions of the training recordings (the real
+    tracker, as the bundled model is; `train_regions="truth"`: the tracker's weights re-seeded
+    on the true ellipse, `augment` jittered copies). Tested on the true regions (the posture
+    stage alone) and, with `track`, on the tracked regions (the pipeline: weights re-seeded on
+    the tracked ellipse, pixels under it)."""
     from demograsp.posture import EigenHands
     from demograsp.posture.training import PostureSamples, per_demo_accuracy, recording_samples
     from demograsp.tracking.stereo import track_recording
@@ -138,7 +139,7 @@ def studio_bench(train: list[Path], test: list[Path], track: bool = True,
 
     rows = []
     t = time.perf_counter()
-    tr = samples(train, 0, "truth", augment)
+    tr = samples(train, 0, train_regions, augment)
     for ellipse in ("truth", "track") if track else ("truth",):
         te = samples(test, 100, ellipse)
         t_samples = time.perf_counter() - t
@@ -167,8 +168,11 @@ def main(argv=None) -> int:
     ap.add_argument("--train-glob", default=None,
                     help="use these existing recordings in DIR for training (e.g. 'train_*')")
     ap.add_argument("--test-glob", default=None, help="... and these for testing")
-    ap.add_argument("--augment", type=int, default=3,
-                    help="jittered copies of each training patch (as the bundled model)")
+    ap.add_argument("--augment", type=int, default=0,
+                    help="jittered copies of each training patch (--train-regions truth)")
+    ap.add_argument("--train-regions", choices=("track", "truth"), default="track",
+                    help="training hand regions: the real tracker's (default, as the bundled "
+                         "model) or the studio's true ellipse")
     ap.add_argument("--no-digits", action="store_true", help="skip the real photos")
     ap.add_argument("--json", metavar="OUT")
     args = ap.parse_args(argv)
@@ -191,14 +195,15 @@ def main(argv=None) -> int:
         else:
             train, test = ensure_studio(Path(args.studio), args.quick)
         res["studio"] = studio_bench(train, test, track=not args.no_track,
-                                     augment=args.augment)
+                                     augment=args.augment, train_regions=args.train_regions)
         res["studio_recordings"] = {"train": [p.name for p in train],
                                     "test": [p.name for p in test]}
         s0 = res["studio"][0]
         print(f"studio: train {len(train)} recordings ({s0['train_demos']} demos, "
               f"{s0['train_frames']} frames), test {len(test)} recordings "
               f"({s0['test_demos']} demos, {s0['test_frames']} frames), other seeds")
-        print(f"  (trained on the true hand regions, {args.augment} jittered copies; tested on "
+        print(f"  (trained on the {args.train_regions} hand regions, {args.augment} jittered "
+              "copies; tested on "
               "true regions = posture stage alone, on tracked regions = with the tracker)")
         print(f"  {'test on':8s} {'input':8s} {'classifier':10s} {'k':>3s} {'per frame':>9s} "
               f"{'per demo':>9s}")

@@ -222,3 +222,44 @@ def test_bundled_model_covers_grasp_types():
     m = load_bundled_model()
     assert sorted(m.classes_) == sorted(scene.GRASP_TYPES)
     assert m.input == "weights" and m.components_.shape[1] == m.size[0] * m.size[1]
+
+
+def test_grow_and_norm_roundtrip_and_checks(tmp_path):
+    rng = np.random.default_rng()
+    X = rng.random((30, 32, 32))
+    y = np.repeat(["a", "b", "c"], 10)
+    g = float(rng.uniform(1.1, 2.0))
+    m = EigenHands(n_components=5, reseed=True, grow=g, norm="moments", classifier="knn",
+                   n_neighbors=7).fit(X, y)
+    m.save(tmp_path / "m.npz")
+    back = EigenHands.load(tmp_path / "m.npz")
+    assert back.grow == pytest.approx(g) and back.norm == "moments" and back.n_neighbors == 7
+    assert np.allclose(back.predict_proba(X), m.predict_proba(X))
+    with pytest.raises(ValueError):
+        EigenHands(norm="box")
+    with pytest.raises(ValueError):
+        EigenHands(grow=0.0)
+
+
+def test_track_patches_moments_norm_centres_the_weights():
+    """norm="moments": the patch is centred on the weight image's own centroid, wherever the
+    tracked ellipse sits on it (the tracker may sit on the fingers)."""
+    from types import SimpleNamespace
+
+    from demograsp.demonstrations import track_patches
+
+    rng = np.random.default_rng()
+    img, c, cov, _ = _ellipse_image(rng)
+    ang = rng.uniform(0, 2 * np.pi)                    # a tracker 3-6 px off the blob's centre
+    off = rng.uniform(3, 6) * np.array([np.cos(ang), np.sin(ang)])
+    st = SimpleNamespace(center=c + off, cov=cov * 0.6, weights=img, region=(0, 0, 160, 120))
+    track = SimpleNamespace(states_left=[st], states_right=[], lost_left=np.zeros(1, bool),
+                            lost_right=np.ones(1, bool))
+    m = EigenHands(norm="moments", scale=2.5)         # the whole blob inside the patch
+    P, where = track_patches(m, track, np.array([0]), ("left",))
+    assert list(where) == [0]
+    pc, _ = weight_moments(P[0])
+    assert np.allclose(pc, [15.5, 15.5], atol=0.7)
+    P2, _ = track_patches(EigenHands(norm="ellipse", scale=2.5), track, np.array([0]),
+                          ("left",))
+    assert np.linalg.norm(weight_moments(P2[0])[0] - 15.5) > 1.5

@@ -124,8 +124,10 @@ def track_patches(model, track, frames: np.ndarray, views: Sequence[str] = ("lef
     from the track's per-view TrackStates; skips frames where a view is lost or missing.
     `images`: {(view, frame): BGR} needed when `needs_images(model)`: for pixels, and for
     weights with `model.reseed` (the tracker's model is rebuilt from the skin pixels inside the
-    tracked ellipse of that frame, and its step-2 weights taken there).
+    tracked ellipse of that frame, grown by `model.grow`, and its step-2 weights taken there).
+    With `model.norm == "moments"` the patch is normalised by the weight image's own moments.
     Returns (patches (n, h, w), frame of each patch)."""
+    from demograsp.posture.eigenhands import weight_moments
     from demograsp.tracking.emshift import EMShiftTracker
 
     reseed = model.input == "weights" and bool(getattr(model, "reseed", False))
@@ -143,12 +145,19 @@ def track_patches(model, track, frames: np.ndarray, views: Sequence[str] = ("lef
             if reseed:
                 if images is None or (view, f) not in images:
                     continue
+                grow = float(getattr(model, "grow", 1.0))
                 try:
-                    st = EMShiftTracker().start(images[(view, f)], st.center, st.cov)
+                    st = EMShiftTracker().start(images[(view, f)], st.center,
+                                                st.cov * grow * grow)
                 except ValueError:
                     continue
             if model.input == "weights":
-                out.append(model.patch(st.weights, st.center, st.cov, st.region[:2]))
+                c, cov = st.center, st.cov
+                if getattr(model, "norm", "ellipse") == "moments":
+                    c, cov = weight_moments(st.weights, st.region[:2])
+                    if not np.linalg.det(cov) > 1.0:
+                        continue
+                out.append(model.patch(st.weights, c, cov, st.region[:2]))
             else:
                 if images is None or (view, f) not in images:
                     continue

@@ -20,16 +20,27 @@ def register(subparsers) -> None:
     t.add_argument("--components", type=int, default=10)
     t.add_argument("--scale", type=float, default=1.5,
                    help="major-axis sigmas of the hand ellipse that fill half the patch")
-    t.add_argument("--ellipse", choices=("truth", "track"), default="truth",
-                   help="hand regions from the studio's truth (the tracker's weights for the "
-                        "true hand ellipse; default) or from tracking the recording")
+    t.add_argument("--ellipse", choices=("truth", "track"), default="track",
+                   help="hand regions from tracking the recording with the real tracker "
+                        "(default: the same weight images the pipeline classifies) or from "
+                        "the studio's truth (the tracker's weights for the true hand ellipse)")
     t.add_argument("--classifier", choices=("knn", "lda", "logistic"), default="logistic")
     t.add_argument("--size", default="32x32", help="patch size WxH (default 32x32)")
     t.add_argument("--no-rotate", action="store_true",
                    help="do not rotate the patch to the ellipse's major axis")
-    t.add_argument("--augment", type=int, default=3,
+    t.add_argument("--augment", type=int, default=0,
                    help="jittered copies of each training patch (tolerance to tracker "
-                        "offsets; default 3)")
+                        "offsets; default 0)")
+    t.add_argument("--neighbors", type=int, default=5, help="k of the knn classifier")
+    t.add_argument("--grow", type=float, default=1.0,
+                   help="weights with re-seeding: grow the tracked ellipse by this factor "
+                        "before re-seeding (covers the whole hand; default 1)")
+    t.add_argument("--norm", choices=("ellipse", "moments"), default="ellipse",
+                   help="normalise the patch with the tracked ellipse (default) or with the "
+                        "weight image's own moments")
+    t.add_argument("--window", type=float, default=None,
+                   help="seconds before each true 'stop' whose frames train (default: the "
+                        "demonstrations stage's grasp window, 0.6)")
     t.add_argument("--no-reseed", action="store_true",
                    help="weights: use the running tracker's weight image instead of "
                         "re-seeding the tracker's model on each frame's skin pixels")
@@ -65,7 +76,8 @@ def _train(args: argparse.Namespace) -> int:
                              classifier=args.classifier, size=_size(args.size),
                              scale=args.scale, rotate=not args.no_rotate,
                              reseed=args.input == "weights" and not args.no_reseed,
-                             progress=True)
+                             n_neighbors=args.neighbors, grow=args.grow, norm=args.norm,
+                             window_s=args.window, progress=True)
     fa, da = per_demo_accuracy(model, s.X[args.input], s.y, s.demo)
     model.save(args.out, trained_on=[Path(r).name for r in args.recordings], ellipse=args.ellipse)
     counts = {c: int((s.y == c).sum()) for c in model.classes_}

@@ -23,6 +23,7 @@ from demograsp.io import atomic_path
 MODEL_VERSION = 1
 INPUTS = ("weights", "pixels")
 CLASSIFIERS = ("knn", "lda", "logistic")
+NORMS = ("ellipse", "moments")
 
 
 # --------------------------------------------------------------------------- normalisation
@@ -165,16 +166,27 @@ class EigenHands:
     model rebuilt from the skin pixels inside the tracked ellipse (`EMShiftTracker.start`), so
     that the patches depend on the ellipse and the frame only -- not on how well the running
     tracker's colour model separates hand from background in that scene. Training on the
-    studio's true hand ellipses and running on tracked ones then see the same kind of image."""
+    studio's true hand ellipses and running on tracked ones then see the same kind of image.
+
+    grow (with reseed): the re-seeding ellipse is the tracked one grown by this factor, so the
+    weight image covers the whole hand even where the tracker sits on part of it (fingers).
+    norm: "ellipse" -- the patch is normalised with the tracked ellipse; "moments" -- with the
+    centre and covariance of the (re-seeded) weight image itself, which depends on the hand's
+    image rather than on where and how large the tracker's ellipse happens to be."""
 
     def __init__(self, n_components: int = 20, input: str = "weights",
                  size: tuple[int, int] = (32, 32), scale: float = 1.5, rotate: bool = True,
                  classifier: str = "logistic", n_neighbors: int = 5, whiten: bool = True,
-                 random_state: int = 0, reseed: bool = False) -> None:
+                 random_state: int = 0, reseed: bool = False, grow: float = 1.0,
+                 norm: str = "ellipse") -> None:
         if input not in INPUTS:
             raise ValueError(f"input must be one of {INPUTS}, not {input!r}")
         if classifier not in CLASSIFIERS:
             raise ValueError(f"classifier must be one of {CLASSIFIERS}, not {classifier!r}")
+        if norm not in NORMS:
+            raise ValueError(f"norm must be one of {NORMS}, not {norm!r}")
+        if not grow > 0:
+            raise ValueError(f"grow must be > 0, not {grow!r}")
         self.n_components = int(n_components)
         self.input = input
         self.size = (int(size[0]), int(size[1]))
@@ -185,6 +197,8 @@ class EigenHands:
         self.whiten = bool(whiten)
         self.random_state = int(random_state)
         self.reseed = bool(reseed)
+        self.grow = float(grow)
+        self.norm = norm
 
     # ----------------------------------------------------------------- inputs
     def patch(self, image: np.ndarray, center: Sequence[float], cov: np.ndarray,
@@ -290,7 +304,7 @@ class EigenHands:
                       rotate=self.rotate, classifier=self.classifier,
                       n_neighbors=self.n_neighbors, whiten=self.whiten,
                       random_state=self.random_state, reseed=self.reseed,
-                      classes=self.classes_,
+                      grow=self.grow, norm=self.norm, classes=self.classes_,
                       mean=self.mean_, components=self.components_,
                       explained_variance=self.explained_variance_)
         if self.classifier == "knn":
@@ -316,7 +330,9 @@ class EigenHands:
             m = cls(int(z["n_components"]), str(z["input"]), tuple(int(v) for v in z["size"]),
                     float(z["scale"]), bool(z["rotate"]), str(z["classifier"]),
                     int(z["n_neighbors"]), bool(z["whiten"]), int(z["random_state"]),
-                    bool(z["reseed"]) if "reseed" in z.files else False)
+                    bool(z["reseed"]) if "reseed" in z.files else False,
+                    float(z["grow"]) if "grow" in z.files else 1.0,
+                    str(z["norm"]) if "norm" in z.files else "ellipse")
             m.classes_ = z["classes"].astype(str)
             m.mean_, m.components_ = z["mean"], z["components"]
             m.explained_variance_ = z["explained_variance"]

@@ -115,14 +115,16 @@ def recording_samples(path: str | Path, inputs: Sequence[str] = ("weights",),
                       views: Sequence[str] = ("left", "right"), index: int = 0,
                       progress: bool = False, ellipse: str = "track", augment: int = 0,
                       jitter: dict | None = None, seed: int = 0,
-                      reseed: bool = False) -> PostureSamples:
+                      reseed: bool = False, model: EigenHands | None = None
+                      ) -> PostureSamples:
     """Labelled patches of one studio recording (truth/demos.csv: stop_s, grasp_type).
 
     ellipse: "track" -- the hand tracker's states (`track`, tracked here when None);
     "truth" -- the tracker's weights for the true hand ellipse (`truth_track`).
     augment: add this many copies of every patch with the ellipse jittered (`jitter_track`,
     options in `jitter`), so that a model trained on true regions tolerates the tracker's
-    offsets and size errors."""
+    offsets and size errors. model: take the patch settings (grow, norm) from this model.
+    """
     from demograsp.demonstrations import (needs_images, posture_frames, track_patches,
                                           view_images)
     from demograsp.recording import Recording
@@ -165,7 +167,9 @@ def recording_samples(path: str | Path, inputs: Sequence[str] = ("weights",),
             got = None
             for kind in inputs:
                 m = EigenHands(input=kind, size=size, scale=scale, rotate=rotate,
-                               reseed=reseed and ellipse == "track")
+                               reseed=reseed and ellipse == "track",
+                               grow=model.grow if model is not None else 1.0,
+                               norm=model.norm if model is not None else "ellipse")
                 P, where = track_patches(m, tk, frames, views, images)
                 if got is None:
                     got = len(P)
@@ -182,13 +186,18 @@ def recording_samples(path: str | Path, inputs: Sequence[str] = ("weights",),
 
 def train_posture(recordings: Sequence[str | Path], input: str = "weights",
                   progress: bool = False, ellipse: str = "track", augment: int = 0,
+                  window_s: float | None = None, tracks: Sequence | None = None,
                   **params) -> tuple[EigenHands, PostureSamples]:
     """Fit `EigenHands(input=input, **params)` on the labelled frames of studio recordings
-    (hand regions from the tracker, or `ellipse="truth"`: from the studio's truth)."""
+    (hand regions from the real tracker -- what the pipeline classifies --, or
+    `ellipse="truth"`: from the studio's truth). `tracks`: already tracked `HandTrack`s, one
+    per recording (tracked here when None)."""
     model = EigenHands(input=input, **params)
     parts = [recording_samples(p, (input,), model.size, model.scale, model.rotate, index=k,
                                progress=progress, ellipse=ellipse, augment=augment,
-                               reseed=model.reseed)
+                               reseed=model.reseed, model=model,
+                               window_s=GRASP_WINDOW_S if window_s is None else window_s,
+                               track=None if tracks is None else tracks[k])
              for k, p in enumerate(recordings)]
     samples = PostureSamples.concat(parts)
     if len(np.unique(samples.y)) < 2:
