@@ -353,7 +353,9 @@ def run_bench(args: argparse.Namespace) -> dict:
             v = cam["fy"] * P[1] / P[2] + cam["ty"]
             jb = (u.min(), v.min(), u.max(), v.max())
             t0 = time.process_time()
-            d = find_hand(img)
+            # a single still image: no motion to find the hand by, so the skin-blob rule
+            # (find_hand returns None for one frame over a mostly skin-coloured scene)
+            d = find_hand(img, motion_path=False)
             ms = 1000 * (time.process_time() - t0)
             if d is None:
                 stb_rows.append({"view": view, "found": False})
