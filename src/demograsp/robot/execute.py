@@ -34,7 +34,6 @@ Mapping the human palm path to the Barrett palm (frame `palm`, see arm.py):
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -109,13 +108,10 @@ def read_skill(skill) -> SkillData:
         return skill
     path = None
     if isinstance(skill, (str, Path)):
+        from demograsp.io import read_json
+
         path = Path(skill)
-        if not path.is_file():
-            raise DemograspError("skill file not found", path)
-        try:
-            skill = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise DemograspError(f"not valid JSON ({exc})", path) from None
+        skill = read_json(path)
     elif not isinstance(skill, dict):
         if hasattr(skill, "to_dict"):
             skill = skill.to_dict()
