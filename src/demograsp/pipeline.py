@@ -32,6 +32,10 @@ class PipelineResult:
 
 
 # --------------------------------------------------------------------------- stages
+def _open(recording: "str | Path | Recording") -> Recording:
+    return recording if isinstance(recording, Recording) else Recording.open(recording)
+
+
 def build_studio_objects_db(folder: str | Path, views: int = 8, seed: int = 0) -> Path:
     """An object database of the studio's objects, trained on rendered views of them that
     look like the robot head's view: 35-55 degrees down, small in the frame, detail resampled
@@ -60,7 +64,7 @@ def analyse_recording(recording: str | Path, out_dir: str | Path, objects_db,
     from demograsp.demonstrations import extract_demonstrations, write_demonstrations
     from demograsp.tracking.stereo import track_recording
 
-    rec = Recording.open(recording)
+    rec = _open(recording)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     track = track_recording(rec.path, progress=progress)
@@ -172,7 +176,7 @@ def evaluate_recording(recording: str | Path, analysis_dir: str | Path) -> dict:
     from demograsp.demonstrations import read_demonstrations
     from demograsp.io import read_csv
 
-    rec = Recording.open(recording)
+    rec = _open(recording)
     if not rec.has_truth:
         return {}
     truth = rec.truth()
@@ -215,9 +219,11 @@ def run_pipeline(recordings: Sequence[str | Path], out: str | Path, *, objects_d
                  title: str = "demograsp report") -> PipelineResult:
     """Run every stage over `recordings`, writing under `out` (see module docstring)."""
     out = Path(out)
+    if not recordings:
+        raise DemograspError("no recording given")
     recordings = [Path(r) for r in recordings]
-    for r in recordings:
-        Recording.open(r)         # fail early, before anything is written, on a bad recording
+    # open each once, and fail early, before anything is written, on a bad recording
+    opened = [Recording.open(r) for r in recordings]
     runner = StageRunner(out, resume=resume, log=log)
     result = PipelineResult(out)
     if objects_db is None:
@@ -227,20 +233,20 @@ def run_pipeline(recordings: Sequence[str | Path], out: str | Path, *, objects_d
         objects_db = db_dir
     demo_files = []
     names = _unique_names(recordings)
-    for rec_path, name in zip(recordings, names):
+    for rec_path, rec, name in zip(recordings, opened, names):
         adir = out / "recordings" / name
         warn_file = adir / "warnings.json"
 
-        def analyse(rec_path=rec_path, adir=adir, warn_file=warn_file):
-            w = analyse_recording(rec_path, adir, objects_db, posture_model, progress)
+        def analyse(rec=rec, adir=adir, warn_file=warn_file):
+            w = analyse_recording(rec, adir, objects_db, posture_model, progress)
             write_json(warn_file, w)
         runner.run(f"analyse {name}", [adir / "demos.json", adir / "track.csv", warn_file],
                    analyse, key=runner.key_of(str(rec_path.resolve()), str(objects_db),
                                               str(posture_model)))
         result.warnings += read_json(warn_file)
         demo_files.append(adir / "demos.json")
-        if Recording.open(rec_path).has_truth:
-            result.evaluation[name] = evaluate_recording(rec_path, adir)
+        if rec.has_truth:
+            result.evaluation[name] = evaluate_recording(rec, adir)
     library = Path(library) if library is not None else out / "skills"
     skills_index = out / "skills.json"
 
@@ -255,7 +261,7 @@ def run_pipeline(recordings: Sequence[str | Path], out: str | Path, *, objects_d
     result.skills = {k: Path(v) for k, v in idx["skills"].items()}
     result.warnings += idx.get("warnings", [])
     if execute and result.skills:
-        poses = _truth_poses(recordings)
+        poses = _truth_poses(opened)
         ex_dir = out / "executions"
         for obj, path in result.skills.items():
             runner.run(f"execute {obj}", [ex_dir / f"{obj}.json"],
@@ -286,21 +292,14 @@ def _unique_names(paths: Sequence[Path]) -> list[str]:
     return names
 
 
-def _truth_poses(recordings: Sequence[Path]) -> dict | None:
+def _truth_poses(recordings: Sequence[Recording]) -> dict | None:
     """Where each object stands now: the studio's truth when the recordings carry it (the
     robot's own perception of the object would go here on a real system)."""
     poses = {}
-    for r in recordings:
-        rec = Recording.open(r)
+    for rec in recordings:
         if rec.has_truth:
             t = rec.truth()
             for name in t.objects["object"]:
                 poses[str(name)] = t.object_pose(str(name))
     return poses or None
 
-
-def check_recordings(recordings: Sequence[str | Path]) -> None:
-    if not recordings:
-        raise DemograspError("no recording given")
-    for r in recordings:
-        Recording.open(r)

@@ -7,19 +7,15 @@ from pathlib import Path
 
 import numpy as np
 
+from demograsp.commands._stereo_args import add_stereo_source_args
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("live", help="track the hand in 3D live from two cameras",
                        description="Online stereo hand tracking (EM-shift trackers + causal "
                        "particle filter) from two cameras, or two videos/image folders replayed "
                        "as cameras. Prints the hand's position in the robot frame.")
-    p.add_argument("--left", required=True, help="left camera index, video file or folder")
-    p.add_argument("--right", required=True, help="right camera index, video file or folder")
-    p.add_argument("--calibration", type=Path, required=True)
-    p.add_argument("--robot-T-left", type=Path, default=None,
-                   help="JSON file with the 4x4 robot_T_left (default: identity)")
-    p.add_argument("--fps", type=float, default=25.0)
-    p.add_argument("--frames", type=int, default=None, help="stop after this many pairs")
+    add_stereo_source_args(p)
     p.add_argument("--features", choices=("color", "color+texture"), default="color+texture")
     p.add_argument("--out", type=Path, default=None, help="write the track CSV here")
     p.add_argument("--hints", type=Path, default=None,

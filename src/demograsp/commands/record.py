@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from demograsp.commands._stereo_args import add_stereo_source_args
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("record", help="record two cameras and a microphone into a recording",
@@ -12,19 +14,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "or two video files/image folders (replay), with audio from a microphone "
                        "(sounddevice) or a WAV file (replay).")
     p.add_argument("out", type=Path, help="recording folder to write")
-    p.add_argument("--left", required=True, help="left camera index, video file or image folder")
-    p.add_argument("--right", required=True, help="right camera index, video file or folder")
-    p.add_argument("--calibration", type=Path, required=True,
-                   help="calibration.yaml of this camera pair (demograsp calibrate)")
-    p.add_argument("--robot-T-left", type=Path, default=None,
-                   help="JSON file with the 4x4 robot_T_left (default: identity)")
+    add_stereo_source_args(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--mic", default=None, help="microphone device (sounddevice name or index)")
     g.add_argument("--mic-replay", type=Path, default=None,
                    help="replay this WAV file as the microphone (testing without hardware)")
-    p.add_argument("--fps", type=float, default=25.0)
     p.add_argument("--seconds", type=float, default=None, help="stop after this long")
-    p.add_argument("--frames", type=int, default=None, help="stop after this many pairs")
     p.add_argument("--png", action="store_true", help="write PNG folders instead of MP4")
     p.set_defaults(func=run)
 
