@@ -5,9 +5,12 @@ between them (always "star", "top", "stark" among them, plus other bundled words
 recorded words), pink noise at each SNR. Real "stop" recordings (Speech Commands, CC BY 4.0,
 `tests/data/speech_commands`) are mixed in as stop words of the held-out speakers.
 
-Held-out evaluation: voices and real speakers are split into 4 folds; for each fold the
-classifier is trained on the other folds' voices/speakers only and tested on this fold's (no
-voice or speaker is ever both trained on and tested on). The pocketsphinx grammar back-end needs
+Held-out evaluation: the 8 studio voices and the real speakers are split into 4 folds; for each
+fold the classifier is trained on the other folds' voices/speakers plus the training-only voices
+(`speech.training_clips`) that share no espeak accent, espeak variant or flite voice with a
+held-out voice (`train_voices_for`), and tested on this fold's: no voice or speaker, nor a
+variant of one, is ever both trained on and tested on. `--no-extra` trains on the studio voices
+only (the setup before the training-only voices). The pocketsphinx grammar back-end needs
 no training and runs on the same tracks. A hit = the right word within ±0.25 s of its onset.
 
     python benchmarks/bench_speech.py [--quick] [--json OUT] [--methods classifier,sphinx]
@@ -43,6 +46,28 @@ def folds(real: dict) -> list[list[str]]:
     for i, v in enumerate(stop_spk + other_spk):
         groups[i % len(groups)].append(v)
     return groups
+
+
+def voice_tags(voice: str) -> set[str]:
+    """What a voice shares with others: its espeak accent and variant, its flite voice (kal and
+    kal16 are one diphone voice), or its real speaker id."""
+    if voice.startswith("xe-"):                                  # xe-<accent>+<variant>-p..-s..
+        acc, var = voice[3:].rsplit("-p", 1)[0].split("+")
+        return {f"acc:{acc}", f"var:{var}"}
+    if voice.startswith("espeak-"):                              # espeak-<accent>-<variant>
+        acc, var = voice[7:].rsplit("-", 1)
+        return {f"acc:{'en-gb-scotland' if acc == 'en-scotland' else acc}", f"var:{var}"}
+    if voice.startswith(("flite-", "xf-")):
+        base = voice.split("-")[1]
+        return {f"flite:{'kal' if base.startswith('kal') else base}"}
+    return {f"spk:{voice}"}
+
+
+def train_voices_for(test_voices, all_voices) -> list[str]:
+    """Every voice that shares nothing with a held-out one (no accent, variant, flite voice
+    or speaker in common)."""
+    banned = set().union(*(voice_tags(v) for v in test_voices))
+    return sorted(v for v in all_voices if not voice_tags(v) & banned)
 
 
 def make_track(rng: np.random.Generator, words: list[str], snr_db, library, voices):
@@ -131,18 +156,36 @@ def main(argv=None) -> int:
     ap.add_argument("--tracks", type=int, default=None, help="tracks per fold and SNR")
     ap.add_argument("--train-tracks", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    # defaults = the shipped model's recipe (data/speech/make_model.py), fewer tracks
+    ap.add_argument("--vtlp", type=float, default=0.15,
+                    help="vocal-tract-length warp range of the training tracks")
+    ap.add_argument("--rate-jitter", type=float, default=0.2)
+    ap.add_argument("--hidden", type=int, default=128)
+    ap.add_argument("--focus-share", type=float, default=0.4,
+                    help="share of training tracks spoken by the fold's studio voices and "
+                         "real speakers only (as make_model.py does with all of them)")
+    ap.add_argument("--feat-norm", type=int, default=None)
+    ap.add_argument("--no-extra", action="store_true",
+                    help="train folds on the 8 studio voices + real speakers only (the old "
+                         "setup), not also on the training-only voices of train_clips.npz")
     ap.add_argument("--no-shipped", action="store_true",
                     help="skip the (not held-out) evaluation of the shipped model")
+    ap.add_argument("--model", metavar="NPZ", help="evaluate this model as 'shipped*' "
+                    "(default: the bundled keyword_model.npz)")
     ap.add_argument("--only-shipped", action="store_true",
                     help="only the shipped model (no held-out folds)")
     args = ap.parse_args(argv)
 
+    if args.feat_norm is not None:
+        S.FEAT_NORM = args.feat_norm
     snrs = [float(s) for s in args.snr.split(",")]
     methods = args.methods.split(",")
     n_tracks = args.tracks or (2 if args.quick else 4)
-    n_train = args.train_tracks or (150 if args.quick else 300)
+    n_train = args.train_tracks or (150 if args.quick else 600)
     real = S.load_word_clips(REAL, prefix="sc-") if REAL.is_dir() else {}
     library = {**bundled_clips(), **real}
+    extra = {} if args.no_extra else S.training_clips()
+    train_library = {**library, **extra}
     groups = folds(real)
     if args.quick:
         groups = groups[:2]
@@ -159,11 +202,16 @@ def main(argv=None) -> int:
         np.fft.rfft(np.ones(2 ** 20))
     anchor_s = time.perf_counter() - t0
     for g, test_voices in enumerate(groups):
-        train_voices = [v for k, grp in enumerate(folds(real)) if k != g for v in grp]
+        train_voices = train_voices_for(test_voices, {v for v, _ in train_library})
+        assert not set(train_voices) & set(test_voices)
         models = {}
         if "classifier" in methods:
             t0 = time.perf_counter()
-            models["classifier"] = S.train_keyword_model(voices=train_voices, clips=library,
+            kw = {"vtlp": args.vtlp, "rate_jitter": args.rate_jitter,
+                  "hidden": (args.hidden,), "focus_share": args.focus_share,
+                  "focus_voices": [v for v in train_voices if not v.startswith(("xe-", "xf-"))]}
+            models["classifier"] = S.train_keyword_model(voices=train_voices,
+                                                         clips=train_library, **kw,
                                                          n_tracks=n_train, seed=args.seed + g)
             t_train.append(time.perf_counter() - t0)
         fold_words = sorted({w for v, w in library if v in set(test_voices)} | set(SIMILAR))
@@ -188,6 +236,7 @@ def main(argv=None) -> int:
         print(f"fold {g + 1}/{len(groups)} done (held out: {', '.join(test_voices[:2])} + "
               f"{len(test_voices) - 2} real speakers)", file=sys.stderr, flush=True)
 
+    shipped = S.KeywordClassifier.load(args.model) if args.model else S.default_model()
     if "classifier" in methods and not args.no_shipped:
         # the shipped model on tracks of every voice and speaker: NOT held out (it was trained
         # on these voices/speakers, with other noise, rates and word orders) — what studio
@@ -197,7 +246,7 @@ def main(argv=None) -> int:
             for _ in range(2 * n_tracks):
                 audio, truth = make_track(rng, all_words, snr, library, None)
                 t0 = time.perf_counter()
-                found = S.detect_words(audio, S.SR)
+                found = S.detect_words(audio, S.SR, model=shipped)
                 sec = time.perf_counter() - t0
                 r = score(found, truth)
                 iv, _ = S.pair_intervals(found)
@@ -205,7 +254,7 @@ def main(argv=None) -> int:
                 r["sec"], r["audio_s"] = sec, len(audio) / S.SR
                 rows.setdefault(("shipped*", snr), []).append(r)
         nz, _ = compose_speech_track(60.0, [], snr_db=0.0, rng=rng)
-        found = S.detect_words(nz, S.SR)
+        found = S.detect_words(nz, S.SR, model=shipped)
         noise_only["shipped*"] = {"words": len(found),
                                   "intervals": len(S.pair_intervals(found)[0])}
 
@@ -230,6 +279,9 @@ def main(argv=None) -> int:
           "out); classifier/sphinx rows are held out")
     for m, v in noise_only.items():
         print(f"noise only (60 s pink): {m}: {v['words']} words, {v['intervals']} intervals")
+    print(f"training: {n_train} tracks per fold, training-only voices "
+          f"{'off' if args.no_extra else 'on'}, vtlp ±{args.vtlp:g}, rate ±{args.rate_jitter:g}, "
+          f"hidden {args.hidden}, focus share {args.focus_share:g}")
     print(f"anchor (20 x rfft 2^20): {anchor_s:.2f} s; classifier training "
           f"{np.mean(t_train) if t_train else 0:.1f} s per fold")
     if args.json:
@@ -237,7 +289,10 @@ def main(argv=None) -> int:
                "per_fold": {f"{m}@{snr:g}dB/fold{g + 1}": summarise(r)
                             for (m, snr, g), r in per_fold.items()},
                "train_s_per_fold": float(np.mean(t_train)) if t_train else None,
-               "folds": groups, "tracks_per_fold_snr": n_tracks, "train_tracks": n_train}
+               "folds": groups, "tracks_per_fold_snr": n_tracks, "train_tracks": n_train,
+               "recipe": {"extra_voices": not args.no_extra, "vtlp": args.vtlp,
+                          "rate_jitter": args.rate_jitter, "hidden": args.hidden,
+                          "focus_share": args.focus_share}}
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
 

@@ -7,9 +7,14 @@ Tables on stdout. Studio recordings are rendered once into --studio (cached). Tr
 initialised from skin detection (the product path; reported as found / not) and, to measure the
 3D stage itself, from the true hand-mask ellipse of the first frame (`init="truth"`).
 Errors are against the studio's palm centre (truth/frames.csv x, y, z); the tracked point is
-the hand blob's centre, so the table also gives the error after removing a constant offset
-learned on the OTHER recordings of the same size (leave-one-out), and the error of the true
-mask centroids triangulated (what perfect 2D centroid tracking would give).
+the hand blob's centre (or, with dense pairing, the visible hand surface's centre), so the
+table also gives the error after removing a constant offset learned on the OTHER recordings
+of the same size (leave-one-out), after the constant offset measured on calibration
+recordings that are never evaluated (box 11, bottle 12, book 13), and the error of the true
+mask centroids triangulated (what perfect 2D centroid tracking would give). Pairings:
+centroid (the paper), match (NCC), dense (StereoSGBM over the hand region). The shipped-path
+table runs `track_recording` as the pipeline does, with the hints a studio recording carries
+now (skin initialisation, palm offset applied), filtered vs raw.
 """
 
 from __future__ import annotations
@@ -153,7 +158,8 @@ def bench_mocap(data: Path, quick: bool) -> dict:
 STUDIO_QUICK = [("box", 1, 1)]
 # how the two views' points are paired: the two tracked centres (paper), the left centre and
 # its NCC match in the right image, and the tracker's palm re-centring (skin.hand_in_blob)
-PAIRINGS = [("centroid", {}), ("match", {"correspondence": "match"})]
+PAIRINGS = [("centroid", {"correspondence": "centroid"}), ("match", {"correspondence": "match"}),
+            ("dense", {"correspondence": "dense"})]
 try:
     import inspect
 
@@ -163,14 +169,18 @@ try:
 except ImportError:           # pragma: no cover
     pass
 STUDIO_FULL = [("box", 1, 1), ("bottle", 3, 2), ("book", 4, 2)]
+# recordings rendered only to measure calibration constants (the blob -> palm offset); never
+# evaluated (synth.studio.HAND_PALM_OFFSET_LEFT was measured on these)
+STUDIO_CALIB = [("box", 11, 2), ("bottle", 12, 2), ("book", 13, 2)]
 
 
-def studio_recordings(root: Path, quick: bool) -> list[tuple[str, Path, tuple[int, int]]]:
+def studio_recordings(root: Path, quick: bool, specs: list | None = None
+                      ) -> list[tuple[str, Path, tuple[int, int]]]:
     from demograsp.synth.studio import render_recording
 
     out = []
     for size in ((640, 480),) if quick else ((320, 240), (640, 480)):
-        for obj, seed, demos in (STUDIO_QUICK if quick else STUDIO_FULL):
+        for obj, seed, demos in (specs or (STUDIO_QUICK if quick else STUDIO_FULL)):
             name = f"{obj}{seed}_d{demos}_{size[0]}"
             path = root / name
             if not (path / "recording.json").is_file():
@@ -185,8 +195,10 @@ def bench_studio(root: Path, quick: bool) -> dict:
     from demograsp.recording import Recording
 
     recs = studio_recordings(root, quick)
+    calib = studio_recordings(root, quick, STUDIO_CALIB[:1] if quick else STUDIO_CALIB)
     results: dict = {}
     cache: dict = {}
+    calib_off = _calibration_offsets(calib)
     print("\n## Studio recordings: 3D error vs the palm-centre truth (robot frame)")
     print("init=skin: does skin initialisation start the trackers (frame)?  The rest uses "
           "init=truth (first frame's true hand-mask ellipse).")
@@ -206,7 +218,7 @@ def bench_studio(root: Path, quick: bool) -> dict:
             tr = track_recording(path, raw=True, progress=False, init="truth",
                                  keep_states=False, **kw)
             secs = time.perf_counter() - t0
-            P, conf, info = filter_centres(rec.camera, tr.centers_left, tr.right_measured,
+            P, conf, info = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
                                            tr.scores_left, tr.scores_right, tr.lost_left,
                                            tr.lost_right, rec.fps, rec.robot_T_left)
             both = ~tr.lost_left & ~tr.lost_right
@@ -220,6 +232,9 @@ def bench_studio(root: Path, quick: bool) -> dict:
                 "pixel_sigma": info["pixel_sigma"], "pairs_per_s_incl_decode": len(tr) / secs,
                 "raw": _err(tr.p_robot, truth, both), "filtered": _err(P, truth, both),
                 "filtered_vs_blob_truth": _err(P, blob, both),
+                "calib_offset_cm": (calib_off[(corr, size)] * 100).tolist(),
+                "raw_calib_offset": _err(tr.p_robot + calib_off[(corr, size)], truth, both),
+                "filtered_calib_offset": _err(P + calib_off[(corr, size)], truth, both),
                 "true_mask_centroids": _err(blob, truth, np.isfinite(blob[:, 0]))}
     # leave-one-out constant offset (blob centre -> palm centre), same size, same pairing
     for (name, corr), c in cache.items():
@@ -234,7 +249,8 @@ def bench_studio(root: Path, quick: bool) -> dict:
         results[f"{name}/{corr}"]["loo_offset_cm"] = (off * 100).tolist()
     hdr = (f"{'recording':<18} {'pairing':<9} {'dist m':>9} {'skin@':>5} {'both%':>6} "
            f"{'raw rmse':>8} {'raw max':>7} {'filt rmse':>9} {'filt max':>8} "
-           f"{'+LOO off':>8} {'vs blob':>7} {'mask bound':>10} {'skin60':>6}")
+           f"{'+LOO off':>8} {'raw+cal':>7} {'max':>5} {'filt+cal':>8} {'max':>5} "
+           f"{'vs blob':>7} {'mask bound':>10} {'skin60':>6}")
     print(hdr)
     for key, r in results.items():
         name, corr = key.split("/")
@@ -244,14 +260,76 @@ def bench_studio(root: Path, quick: bool) -> dict:
               f" {str(r['skin_init_frame']):>5} {100 * r['both_tracked']:>6.1f} "
               f"{r['raw']['rmse_cm']:>8.2f} {r['raw']['max_cm']:>7.2f} "
               f"{r['filtered']['rmse_cm']:>9.2f} {r['filtered']['max_cm']:>8.2f} "
-              f"{loo:>8.2f} {r['filtered_vs_blob_truth']['rmse_cm']:>7.2f} "
+              f"{loo:>8.2f} {r['raw_calib_offset']['rmse_cm']:>7.2f} "
+              f"{r['raw_calib_offset']['max_cm']:>5.1f} "
+              f"{r['filtered_calib_offset']['rmse_cm']:>8.2f} "
+              f"{r['filtered_calib_offset']['max_cm']:>5.1f} "
+              f"{r['filtered_vs_blob_truth']['rmse_cm']:>7.2f} "
               f"{r['true_mask_centroids']['rmse_cm']:>10.2f} "
               f"{r['skin_init_first60_raw']['rmse_cm']:>6.2f}")
     print("(cm; max = worst frame while both views track; '+LOO off' = filtered after the "
-          "constant offset of the other recordings; 'vs blob' = filtered vs triangulated "
+          "constant offset of the other recordings; '+cal' = after the constant offset "
+          "measured on the calibration recordings (box 11, bottle 12, book 13, same size and "
+          "pairing, never evaluated); 'vs blob' = filtered vs triangulated "
           "true mask centroids; 'mask bound' = true mask centroids vs palm; 'skin60' = raw rmse of "
           "the first 60 frames when skin initialisation starts the trackers)")
     return results
+
+
+def _calibration_offsets(calib: list) -> dict:
+    """(pairing, size) -> the median truth - filtered offset (robot frame, m) over the
+    calibration recordings (init=truth, both views tracked)."""
+    from demograsp.recording import Recording
+
+    diffs: dict = {}
+    for _name, path, size in calib:
+        rec = Recording.open(path)
+        f = rec.truth().frames
+        truth = np.c_[f["x"], f["y"], f["z"]]
+        for corr, kw in PAIRINGS:
+            tr = track_recording(path, raw=True, progress=False, init="truth",
+                                 keep_states=False, **kw)
+            P, _c, _i = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
+                                       tr.scores_left, tr.scores_right, tr.lost_left,
+                                       tr.lost_right, rec.fps, rec.robot_T_left)
+            both = ~tr.lost_left & ~tr.lost_right
+            diffs.setdefault((corr, size), []).append((truth - P)[both])
+    return {k: np.nanmedian(np.concatenate(v), axis=0) for k, v in diffs.items()}
+
+
+def bench_product(root: Path, quick: bool) -> dict:
+    """The shipped path: `track_recording` with the hints a studio recording carries now
+    (`studio_tracking_hints`: pairing, palm offset, workspace), skin initialisation, filtered
+    vs raw (the raw points get the same palm offset)."""
+    from demograsp.recording import Recording
+    from demograsp.synth.studio import studio_tracking_hints
+
+    h = studio_tracking_hints()
+    out: dict = {"hints": {k: v for k, v in h.items() if k != "workspace_robot"}}
+    print("\n## Shipped path: track_recording with the studio's hints "
+          f"(pairing {h.get('correspondence')}, palm offset {h.get('palm_offset_left')}), "
+          "skin initialisation")
+    print(f"{'recording':<18} {'both%':>6} {'raw rmse':>8} {'raw max':>7} {'filt rmse':>9} "
+          f"{'filt max':>8} {'pairs/s':>8}")
+    for name, path, _size in studio_recordings(root, quick):
+        rec = Recording.open(path)
+        f = rec.truth().frames
+        truth = np.c_[f["x"], f["y"], f["z"]]
+        kw = {k: h[k] for k in ("correspondence", "match_search") if k in h}
+        t0 = time.perf_counter()
+        tr = track_recording(path, progress=False, keep_states=False,
+                             palm_offset=np.asarray(h["palm_offset_left"], float), **kw)
+        secs = time.perf_counter() - t0
+        both = ~tr.lost_left & ~tr.lost_right
+        r = {"both_tracked": float(both.mean()), "raw": _err(tr.p_raw_robot + tr.offset,
+                                                                truth, both),
+             "filtered": _err(tr.p_robot, truth, both), "pairs_per_s_incl_decode": len(tr) / secs}
+        out[name] = r
+        print(f"{name:<18} {100 * r['both_tracked']:>6.1f} {r['raw']['rmse_cm']:>8.2f} "
+              f"{r['raw']['max_cm']:>7.2f} {r['filtered']['rmse_cm']:>9.2f} "
+              f"{r['filtered']['max_cm']:>8.2f} {r['pairs_per_s_incl_decode']:>8.1f}")
+    print("(cm, robot frame, frames where both views track; max = worst such frame)")
+    return out
 
 
 def _err(P: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict:
@@ -288,6 +366,7 @@ def bench_throughput(root: Path, quick: bool) -> dict:
     print(f"{'configuration':<40} {'pairs/s':>8} {'ms/pair':>8} {'x anchor':>9}")
     for label, kw in (("2 trackers + filter (centroid)", dict(correspondence="centroid")),
                       ("2 trackers + filter (matched pairing)", dict(correspondence="match")),
+                      ("2 trackers + filter (dense pairing)", dict(correspondence="dense")),
                       ("2 trackers, raw triangulation", dict(filter=False))):
         tr = StereoHandTracker(rec.camera, rec.robot_T_left, **kw)
         st = tr.start(L[0], R[0], c("l"), c("r"))
@@ -319,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
     res["stb"] = bench_stb(data)
     res["mocap_filter"] = bench_mocap(data, args.quick)
     res["studio"] = bench_studio(root, args.quick)
+    res["product"] = bench_product(root, args.quick)
     res["throughput"] = bench_throughput(root, args.quick)
     if args.json:
         from demograsp.io import write_json

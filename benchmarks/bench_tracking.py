@@ -248,20 +248,31 @@ def studio_recordings(cache: Path, quick: bool) -> list[Path]:
     return out
 
 
+# the configuration `demograsp track VIDEO` ships (commands/track.py: refine="palm"); the palm
+# refinement switches itself off where the start ring is skin-hued (the studio's tables)
+SHIPPED = {"refine": "palm"}
+# the previous default, for before/after in the same run: reported centre = kernel-bounded
+# weight segment, every pixel sampled, refinement neither gated at start nor iteration-capped
+BEFORE = {"center_estimate": "weights", "pixel_budget": None, "refine_max_ring_skin": 1.0,
+          "refine_max_iter": 12, "refine_pixel_budget": None}
+
+
 def bench_truth_set(name: str, frames: list[np.ndarray], tc: np.ndarray, tcov: np.ndarray,
                     valid: np.ndarray, frames_src: str, rows: list, mask0=None) -> None:
     c0, v0 = tc[0], tcov[0]
     box = box_of(c0, v0)
     runs = {
-        "ours color": ours(frames, "color", c0, v0, mask0),
-        "ours color+texture": ours(frames, "color+texture", c0, v0, mask0),
+        "ours color": ours(frames, "color", c0, v0, mask0, **SHIPPED),
+        "ours color+texture": ours(frames, "color+texture", c0, v0, mask0, **SHIPPED),
+        "ours c+t before (centre=weights)": ours(frames, "color+texture", c0, v0, mask0,
+                                                 **BEFORE),
         "CamShift": camshift(frames, box),
         "CSRT": foreign("csrt", ".venv-contrib", frames_src, box),
         "MediaPipe": foreign("mediapipe", ".venv-mp", frames_src, box),
     }
     for q in ("riu2", "msb"):   # the LBP 256 -> 8 fold (default orient)
         runs[f"ours color+texture lbp={q}"] = ours(frames, "color+texture", c0, v0, mask0,
-                                                   lbp_quantiser=q)
+                                                   lbp_quantiser=q, **SHIPPED)
     cam_ms = runs["CamShift"]["ms"]
     for tracker, res in runs.items():
         r = score_truth(res, tc, tcov, valid)
@@ -320,10 +331,16 @@ def run_bench(args: argparse.Namespace) -> dict:
     box = box_of(det.center, det.cov)
     real_src = str(vdir / "video.mp4")
     runs = {
-        "ours color": ours(frames, "color", None, None, det.mask),
-        "ours color+texture": ours(frames, "color+texture", None, None, det.mask),
-        "ours color+texture +palm": ours(frames, "color+texture", None, None, det.mask,
-                                         refine="palm"),
+        "ours color": ours(frames, "color", None, None, det.mask, **SHIPPED),
+        "ours color+texture": ours(frames, "color+texture", None, None, det.mask, **SHIPPED),
+        "ours c+t before (centre=weights)": ours(frames, "color+texture", None, None, det.mask,
+                                                 refine="palm", **BEFORE),
+        "ours color+texture no refine": ours(frames, "color+texture", None, None, det.mask),
+        # the EM iteration cap under the palm refinement (shipped: 2; 5 until Dec 2026)
+        "ours c+t refine, EM iter<=1": ours(frames, "color+texture", None, None, det.mask,
+                                            **SHIPPED, refine_max_iter=1),
+        "ours c+t refine, EM iter<=5": ours(frames, "color+texture", None, None, det.mask,
+                                            **SHIPPED, refine_max_iter=5),
         "CamShift": camshift(frames, box),
         "CSRT": foreign("csrt", ".venv-contrib", real_src, box),
         "MediaPipe (labeller itself)": foreign("mediapipe", ".venv-mp", real_src, box),
@@ -363,15 +380,17 @@ def run_bench(args: argparse.Namespace) -> dict:
             inside = bool(jb[0] <= d.center[0] <= jb[2] and jb[1] <= d.center[1] <= jb[3])
             hx, hy = 2 * np.sqrt(np.diag(d.cov))
             bb = (d.center[0] - hx, d.center[1] - hy, d.center[0] + hx, d.center[1] + hy)
+            pc = d.palm_center if d.palm_center is not None else d.center
             stb_rows.append({"view": view, "found": True, "inside_joint_box": inside,
                              "iou_joint_box": iou(bb, jb),
                              "palm_err_px": float(np.hypot(d.center[0] - u[0], d.center[1] - v[0])),
+                             "palm_centre_err_px": float(np.hypot(pc[0] - u[0], pc[1] - v[0])),
                              "ms": ms})
     return {"rows": rows, "stb": stb_rows, "quick": bool(args.quick)}
 
 
 def print_table(result: dict) -> None:
-    hdr = f"{'dataset':34s} {'tracker':28s} {'med err':>8s} {'lost':>6s} {'off':>6s} " \
+    hdr = f"{'dataset':34s} {'tracker':32s} {'med err':>8s} {'lost':>6s} {'off':>6s} " \
           f"{'in box':>6s} {'IoU.3':>6s} {'ms/fr':>7s} {'xCamS':>6s}"
     print(hdr)
     print("-" * len(hdr))
@@ -381,10 +400,10 @@ def print_table(result: dict) -> None:
             else "-"
     for r in result["rows"]:
         if "error" in r:
-            print(f"{r['dataset']:34s} {r['tracker']:28s} ERROR: {r['error']}")
+            print(f"{r['dataset']:34s} {r['tracker']:32s} ERROR: {r['error']}")
             continue
         med = r.get("median_err_px", r.get("median_err_palm_px"))
-        print(f"{r['dataset']:34s} {r['tracker']:28s} {f(med, '8.2f')} "
+        print(f"{r['dataset']:34s} {r['tracker']:32s} {f(med, '8.2f')} "
               f"{f(r.get('lost_frac'), '6.1%')} {f(r.get('off_frac'), '6.1%')} "
               f"{f(r.get('inside_frac'), '6.1%')} {f(r.get('iou03_frac'), '6.1%')} "
               f"{f(r.get('ms'), '7.2f')} {f(r.get('x_camshift'), '6.2f')}")

@@ -76,10 +76,12 @@ def _shape_patch(kind, rng, model):
     return model.patch(img, c, cov)
 
 
-@pytest.mark.parametrize("classifier", ["knn", "lda", "logistic"])
-def test_eigenhands_learns_shapes_and_roundtrips(tmp_path, classifier):
+@pytest.mark.parametrize("classifier,features", [("knn", "patch"), ("lda", "patch"),
+                                                 ("logistic", "patch"), ("knn", "hog"),
+                                                 ("logistic", "hog")])
+def test_eigenhands_learns_shapes_and_roundtrips(tmp_path, classifier, features):
     rng = np.random.default_rng()
-    m = EigenHands(n_components=15, classifier=classifier)
+    m = EigenHands(n_components=15, classifier=classifier, features=features)
     kinds = ["one", "two", "five"]
     Xtr = np.array([_shape_patch(k, rng, m) for k in kinds for _ in range(40)])
     ytr = np.repeat(kinds, 40)
@@ -221,7 +223,10 @@ def test_bundled_model_covers_grasp_types():
 
     m = load_bundled_model()
     assert sorted(m.classes_) == sorted(scene.GRASP_TYPES)
-    assert m.input == "weights" and m.components_.shape[1] == m.size[0] * m.size[1]
+    # the tracker's weight image is (part of) the input; the eigenspace spans its features
+    assert m.input in ("weights", "weights+pixels") and m.reseed
+    w, h = m.size
+    assert m.components_.shape[1] == m._prepare(np.zeros((1, m.channels, h, w))).shape[1]
 
 
 def test_grow_and_norm_roundtrip_and_checks(tmp_path):
@@ -263,3 +268,80 @@ def test_track_patches_moments_norm_centres_the_weights():
     P2, _ = track_patches(EigenHands(norm="ellipse", scale=2.5), track, np.array([0]),
                           ("left",))
     assert np.linalg.norm(weight_moments(P2[0])[0] - 15.5) > 1.5
+
+
+def test_hog_features_describe_outline_not_grey_level():
+    """HOG: the same descriptor for a patch at any contrast / brightness; another for the
+    patch turned by 90 degrees; vectorised batch = one at a time."""
+    from demograsp.posture.eigenhands import hog_features
+
+    rng = np.random.default_rng()
+    img, c, cov, _ = _ellipse_image(rng)
+    p = normalize_hand(img, c, cov, (32, 32), 2.0, rotate=False)
+    p = p + 0.05 * rng.random(p.shape).astype(np.float32)
+    h = hog_features(p)
+    assert h.shape == (1, 3 * 3 * 4 * 9) and np.all(h >= 0)
+    a, b = rng.uniform(0.5, 3.0), rng.uniform(-1, 1)
+    assert np.allclose(hog_features(a * p + b), h, atol=1e-4)
+    assert np.abs(hog_features(np.rot90(p).copy()) - h).max() > 0.05
+    batch = np.stack([p, p.T, 1 - p])
+    one = np.concatenate([hog_features(q) for q in batch])
+    assert np.allclose(hog_features(batch), one)
+    assert hog_features(np.zeros((2, 32, 32)), cell=4).shape == (2, 7 * 7 * 4 * 9)
+    with pytest.raises(ValueError):
+        hog_features(np.zeros((8, 8)), cell=8)
+
+
+def test_weights_plus_pixels_model_and_patches(tmp_path):
+    """input="weights+pixels": samples are (2, h, w) (weights, grey); track_patches makes
+    them from the tracked state and the frame; the model round-trips with its features."""
+    from types import SimpleNamespace
+
+    from demograsp.demonstrations import track_patches
+
+    rng = np.random.default_rng()
+    m = EigenHands(n_components=10, input="weights+pixels", features="hog", rotate=False,
+                   classifier="knn", n_neighbors=5, hog_cell=4)
+    kinds = ["one", "two", "five"]
+    Xtr = np.array([[_shape_patch(k, rng, m), _shape_patch(k, rng, m)] for k in kinds
+                    for _ in range(30)])
+    ytr = np.repeat(kinds, 30)
+    m.fit(Xtr, ytr)
+    assert np.mean(m.predict(Xtr) == ytr) > 0.9
+    with pytest.raises(ValueError, match="weights, pixels"):
+        m.predict(Xtr[:, 0])
+    m.save(tmp_path / "wp.npz")
+    back = EigenHands.load(tmp_path / "wp.npz")
+    assert (back.input, back.features, back.hog_cell, back.rotate) == \
+        ("weights+pixels", "hog", 4, False)
+    assert np.allclose(back.predict_proba(Xtr), m.predict_proba(Xtr))
+
+    img, c, cov, _ = _ellipse_image(rng)
+    frame = np.dstack([(img * 200).astype(np.uint8)] * 3)
+    st = SimpleNamespace(center=c, cov=cov, weights=img, region=(0, 0, 160, 120))
+    track = SimpleNamespace(states_left=[st], states_right=[], lost_left=np.zeros(1, bool),
+                            lost_right=np.ones(1, bool))
+    P, where = track_patches(m, track, np.array([0]), ("left",), {("left", 0): frame})
+    assert P.shape == (1, 2, 32, 32) and list(where) == [0]
+    assert np.allclose(P[0, 0], m.patch(img, c, cov))
+    assert np.allclose(P[0, 1], m.patch(frame, c, cov))
+    P, _ = track_patches(m, track, np.array([0]), ("left",), {})      # no frame: no sample
+    assert P.shape == (0, 2, 32, 32)
+
+
+def test_knn_probabilities_match_brute_force():
+    """The knn posterior (distance-weighted votes of the k nearest training points in the
+    eigenspace) equals a direct computation."""
+    rng = np.random.default_rng()
+    X = rng.random((60, 32, 32))
+    y = rng.choice(["a", "b", "c"], 60)
+    m = EigenHands(n_components=8, classifier="knn", n_neighbors=7).fit(X, y)
+    Xt = rng.random((9, 32, 32))
+    Z = m.transform(Xt)
+    P = m.predict_proba(Xt)
+    for z, p in zip(Z, P):
+        d = np.sqrt(((m.train_z_ - z) ** 2).sum(1))
+        nn = np.argsort(d)[:7]
+        want = np.zeros(len(m.classes_))
+        np.add.at(want, m.train_y_[nn], 1.0 / (d[nn] + 1e-6))
+        assert np.allclose(p, want / want.sum(), atol=1e-6)

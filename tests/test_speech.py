@@ -39,6 +39,35 @@ def test_bundled_clips_cover_keywords_and_similar_distractors():
     assert size < 2_000_000
 
 
+def test_training_only_voices_are_many_and_not_studio_voices():
+    tc = S.training_clips()
+    tv = {v for v, _ in tc}
+    assert len(tv) >= 60 and not tv & set(voices())
+    for w in ("start", "stop", "star", "top", "stark", "stock", "step"):
+        assert sum(1 for _, ww in tc if ww == w) == len(tv)
+    lengths = np.array([len(x) for x in tc.values()]) / 16000
+    assert 0.1 < lengths.min() and lengths.max() < 2.0
+    assert all(x.dtype == np.float32 and 0.5 < np.abs(x).max() <= 1.0 for x in tc.values())
+    data = Path(S.__file__).parent / "data" / "speech"
+    total = sum(p.stat().st_size for p in data.rglob("*") if p.suffix in (".wav", ".npz"))
+    assert total < 6_000_000
+    # the studio still speaks with its own voices only
+    _, ev = compose_speech_track(8.0, [(0.5 + i, "start") for i in range(7)], rng=1)
+    assert {e["voice"] for e in ev} <= set(voices())
+
+
+def test_vocal_tract_warp_moves_a_tone_to_the_band_of_a_higher_tone():
+    rng = np.random.default_rng()
+    sr, warp = 16000, float(rng.uniform(1.05, 1.15))
+    f = float(rng.uniform(500, 3000))
+    t = np.arange(sr // 2) / sr
+    warped = S.log_mel(np.sin(2 * np.pi * f * t), warp=warp).mean(axis=0)
+    higher = S.log_mel(np.sin(2 * np.pi * f * warp * t)).mean(axis=0)
+    plain = S.log_mel(np.sin(2 * np.pi * f * t)).mean(axis=0)
+    assert np.argmax(warped) == np.argmax(higher)
+    assert np.argmax(warped) >= np.argmax(plain)
+
+
 @pytest.mark.parametrize("snr", [20.0, 10.0, 5.0])
 def test_track_has_requested_snr_onsets_and_no_digital_zeros(snr):
     seed = int(np.random.default_rng().integers(1 << 30))
@@ -270,3 +299,24 @@ def test_segment_cli_errors_are_one_line_exit_2(tmp_path, capsys):
     assert "missing.wav" in err and len(err.splitlines()) == 1
     (tmp_path / "bad.wav").write_text("not audio")
     assert cli_main(["segment", str(tmp_path / "bad.wav")]) == 2
+
+
+def test_benchmark_folds_keep_held_out_voices_and_their_variants_out_of_training():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_speech", Path(__file__).parents[1] / "benchmarks" / "bench_speech.py")
+    B = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(B)
+    real = S.load_word_clips(REAL, prefix="sc-") if REAL.is_dir() else {}
+    every = set(voices()) | {v for v, _ in S.training_clips()} | {v for v, _ in real}
+    for test in B.folds(real):
+        train = set(B.train_voices_for(test, every))
+        assert train and not train & set(test)
+        banned = set().union(*(B.voice_tags(v) for v in test))
+        assert all(not B.voice_tags(v) & banned for v in train)
+        # kal and kal16 are one diphone voice; a Scottish test voice bans every Scottish one
+        if "flite-kal16" in test:
+            assert not any(v.startswith("xf-kal") for v in train)
+        if "espeak-en-scotland-m1" in test:
+            assert not any("scotland" in v or "+m1-" in v for v in train)

@@ -172,3 +172,51 @@ def test_filter_centres_offline_beats_raw_and_handles_gaps(reach, cam):
     truth = reach + T[:3, 3]
     assert rmse(p[3:], truth[3:]) < 0.6 * rmse(raw[3:], truth[3:])
     assert conf[200:210].mean() < conf[190:200].mean()
+
+
+def test_optimal_proposal_follows_a_sharp_measurement(reach, cam):
+    """With precise centres (0.1 px, as dense stereo gives) the plain SIR filter lags the fast
+    parts of the real reach (few particles land where the sharp likelihood is); drawing the
+    motion noise given the measurement (the default proposal) beats the raw triangulation,
+    roughly halves the prior proposal's error and has no such lag spikes."""
+    rng = np.random.default_rng()
+    seed = int(rng.integers(1 << 30))
+    ul = cam.project(reach, "left") + rng.normal(0, 0.1, (len(reach), 2))
+    ur = cam.project(reach, "right") + rng.normal(0, 0.1, (len(reach), 2))
+    raw = np.linalg.norm(cam.triangulate(ul, ur) - reach, axis=1)[10:]
+    errs = {}
+    for prop in ("prior", "optimal"):
+        pf = ParticleFilter3D(cam, pixel_sigma=0.1, dt=1 / FPS, seed=seed, proposal=prop)
+        p = np.array([pf.step(a, b).p_left for a, b in zip(ul, ur)])
+        errs[prop] = np.linalg.norm(p - reach, axis=1)[10:]
+    rms = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in errs.items()}
+    assert rms["optimal"] < float(np.sqrt(np.mean(raw ** 2))), (rms, seed)
+    assert rms["optimal"] < 0.7 * rms["prior"], (rms, seed)
+    assert errs["optimal"].max() < errs["prior"].max(), seed
+    with pytest.raises(ValueError):
+        ParticleFilter3D(cam, proposal="best")
+
+
+def test_score_power_trusts_a_low_score_jump_less(cam):
+    """Scores raised to a power make a low-score measurement (the trackers sliding off a fast
+    hand) count far less against the motion model than a well-scored one: after a run of
+    good frames on a still point, a jump seen with a dropped score moves the estimate less.
+    Fresh random point and jump each run."""
+    rng = np.random.default_rng()
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.9, 1.2)])
+    ul, ur = cam.project(p[None], "left")[0], cam.project(p[None], "right")[0]
+    jump = rng.uniform(3.0, 5.0) * np.array([rng.choice([-1.0, 1.0]), 0.0])
+    moved = {1.0: 0.0, 8.0: 0.0}
+    for power in moved:
+        for seed in range(4):               # the mean over filter seeds, not one draw
+            pf = ParticleFilter3D(cam, pixel_sigma=1.0, score_power=power, seed=seed)
+            pf.init(p, sigma=0.01)
+            for _ in range(15):
+                pf.predict()
+                est = pf.update(ul, ur, 0.9, 0.9)
+            before = est.p_left.copy()
+            pf.predict()
+            est = pf.update(ul + jump, ur + jump, 0.6, 0.6)
+            moved[power] += float(np.linalg.norm(est.p_left - before)) / 4
+            assert 0.0 <= est.confidence <= 1.0
+    assert moved[8.0] < 0.85 * moved[1.0]

@@ -267,3 +267,104 @@ def test_implausible_3d_jump_is_reported_lost_then_believed(scene):
     # 0.5 m at 3 m/s takes (0.5 - 0.05) / 0.12 ~ 4 frame periods since the last accepted
     # point (frame 29); without the gate it is believed as soon as the trackers find it
     assert firsts[np.inf] <= 1 and 3 <= firsts[3.0] <= 5
+
+
+def test_dense_points_lie_on_the_ball_surface(scene):
+    """Dense block matching over the tracked region gives every ball pixel its own depth: the
+    3D points with hand-like weights lie on the sphere (not a blob centroid's depth)."""
+    from demograsp.tracking.stereo import dense_hand_points, hand_centroid_3d
+    cam, path, frames, _ = scene
+    tr = StereoHandTracker(cam, filter=False)
+    k = int(np.random.default_rng().integers(5, len(frames)))
+    st = tr.start(*frames[k - 3])
+    for left, right in frames[k - 2:k + 1]:
+        st = tr.update(left, right)
+    import cv2
+    g = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames[k]]
+    X, w = dense_hand_points(g[0], g[1], st.left, cam,
+                             float(st.left.center[0] - st.right.center[0]))
+    # each point's true depth: where its pixel's ray meets the sphere
+    d = X / np.linalg.norm(X, axis=1, keepdims=True)
+    bb = d @ path[k]
+    disc = bb * bb - (path[k] @ path[k] - RADIUS ** 2)
+    on = (w >= 1.0) & (disc > 0)
+    assert on.sum() > 100
+    true_z = (bb - np.sqrt(np.maximum(disc, 0)))[on] * d[on, 2]
+    fb = cam.K1[0, 0] * np.linalg.norm(cam.T)          # disparity = fb / z (px)
+    disp_err = np.abs(fb / X[on, 2] - fb / true_z)
+    assert np.median(disp_err) < 0.75, np.median(disp_err)   # centroid pairing: ~2 px
+    c = hand_centroid_3d(X, w)
+    # the visible cap's centre: in front of the ball's centre, along the viewing ray
+    ray = path[k] / np.linalg.norm(path[k])
+    d = c - path[k]
+    assert -RADIUS < d @ ray < -0.2 * RADIUS
+    assert np.linalg.norm(d - (d @ ray) * ray) < 0.01
+
+
+def test_hand_centroid_3d_ignores_far_clutter():
+    """Mean shift from the prior stays on the hand's cluster when a weighted clutter cloud
+    (the table, the arm) shares the region."""
+    from demograsp.tracking.stereo import hand_centroid_3d
+    rng = np.random.default_rng()
+    c = rng.uniform([-0.2, -0.1, 0.8], [0.2, 0.1, 1.2])
+    hand = c + rng.normal(0, 0.02, (800, 3))
+    clutter = c + np.array([0.0, 0.25, 0.3]) + rng.normal(0, 0.03, (600, 3))
+    X = np.r_[hand, clutter]
+    w = np.r_[rng.uniform(0.8, 2.0, 800), rng.uniform(0.3, 1.5, 600)]
+    p = hand_centroid_3d(X, w, prior=c + rng.normal(0, 0.02, 3))
+    assert np.linalg.norm(p - c) < 0.01
+    assert np.isnan(hand_centroid_3d(X[:5], w[:5])).all()
+
+
+def test_dense_pairing_tracks_the_ball(scene):
+    """correspondence='dense': both views' measurements are projections of one 3D point, so
+    the raw track is the ball's visible-surface centre: after its constant offset (toward the
+    camera) it follows the path to a few mm."""
+    cam, path, frames, _ = scene
+    states = run(StereoHandTracker(cam, filter=False, correspondence="dense"), frames)
+    assert all(s.started and not s.lost_left and not s.lost_right for s in states)
+    p = np.array([s.p_left for s in states])
+    d = p - path
+    off = np.median(d, axis=0)
+    assert -RADIUS < off[2] < -0.2 * RADIUS
+    res = np.linalg.norm(d - off, axis=1)
+    assert np.sqrt(np.mean(res ** 2)) < 0.008 and res.max() < 0.025
+    # the pair fed on is one 3D point: zero epipolar error
+    ml = np.array([s.match_left for s in states])
+    mr = np.array([s.match_right for s in states])
+    assert np.all(epipolar_distance(cam, ml, mr) < 1e-6)
+
+
+def test_dense_pairing_needs_a_rectified_pair():
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    from demograsp.tracking.stereo import is_rectified
+    assert is_rectified(cam)
+    R = np.array([[np.cos(0.05), 0, np.sin(0.05)], [0, 1, 0], [-np.sin(0.05), 0, np.cos(0.05)]])
+    tilted = StereoCamera(cam.K1, cam.D1, cam.K2, cam.D2, R, cam.T, cam.image_size)
+    assert not is_rectified(tilted)
+    assert StereoHandTracker(tilted, correspondence="dense").correspondence == "match"
+
+
+def test_background_gain_marks_unchanged_known_pixels():
+    """Pixels equal to the background (and known) get the floor; changed or unknown ones 1;
+    outside the region everything stays 1. Fresh random images each run."""
+    from demograsp.tracking.stereo import background_gain
+
+    rng = np.random.default_rng()
+    H, W = 60, 80
+    bg = rng.integers(0, 256, (H, W)).astype(np.uint8)
+    gray = bg.copy()
+    y0, x0 = int(rng.integers(10, 30)), int(rng.integers(10, 40))
+    gray[y0:y0 + 12, x0:x0 + 12] = np.where(bg[y0:y0 + 12, x0:x0 + 12] < 128, 255, 0)
+    known = np.ones((H, W), bool)
+    known[:5, :] = False
+    g = background_gain(gray, bg, known, (0, 0, W, H), floor=0.05)
+    assert g.shape == (H, W) and g.dtype == np.float32
+    assert np.all(g[y0 + 2:y0 + 10, x0 + 2:x0 + 10] == 1.0)        # changed: the hand
+    assert np.all(g[:5, :] == 1.0)                                  # unknown background
+    far = np.ones((H, W), bool)
+    far[max(y0 - 2, 0):y0 + 14, max(x0 - 2, 0):x0 + 14] = False
+    far[:5, :] = False
+    assert np.all(g[far] == np.float32(0.05))                       # unchanged scene
+    g2 = background_gain(gray, bg, known, (0, 0, 10, 10))
+    assert np.all(g2[:, 10:] == 1.0) and np.all(g2[10:, :] == 1.0)

@@ -95,3 +95,37 @@ def test_lbp_tolerance_makes_noisy_flat_regions_stable():
     edge = np.zeros((5, 5), np.uint8)
     edge[:, 3:] = 200                          # a vertical step still gives an edge code
     assert lbp_codes(edge, tolerance=3)[1, 1] == lbp_codes(edge)[1, 1]
+
+
+def test_strided_bins_sample_the_full_resolution_bins():
+    # step > 1 (large, near hands) must give exactly the full-resolution codes on its grid
+    rng = np.random.default_rng(int(np.random.SeedSequence().entropy % 2**32))
+    img = rng.integers(0, 256, (97, 131, 3), dtype=np.uint8)
+    img = cv2.GaussianBlur(img, (5, 5), 1.0)
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    for step in (2, 3):
+        assert np.array_equal(lbp_codes(g, 3, step), lbp_codes(g, 3)[::step, ::step])
+        fx = FeatureExtractor("color+texture", lbp_smoothing=0.8, lbp_tolerance=3)
+        box = (int(rng.integers(0, 20)), int(rng.integers(0, 20)), 120, 90)
+        full = fx.bin_image(img, box)
+        assert np.array_equal(fx.bin_image(img, box, step), full[::step, ::step])
+
+
+def test_subsample_picks_the_strided_pixels():
+    # OpenCV's nearest resize where the crop is whole steps, numpy's copy at the edges: both
+    # must equal image[y0:y1:step, x0:x1:step] for any box, step and channel count
+    from demograsp.tracking.features import subsample
+    seed = int(np.random.SeedSequence().entropy % 2**32)
+    rng = np.random.default_rng(seed)
+    for _ in range(400):
+        H, W = (int(v) for v in rng.integers(3, 70, 2))
+        shape = (H, W, 3) if rng.random() < 0.7 else (H, W)
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        x0, x1 = sorted(int(v) for v in rng.integers(0, W + 1, 2))
+        y0, y1 = sorted(int(v) for v in rng.integers(0, H + 1, 2))
+        if x1 == x0 or y1 == y0:
+            continue
+        st = int(rng.integers(1, 6))
+        got = subsample(img, (x0, y0, x1, y1), st)
+        want = img[y0:y1:st, x0:x1:st]
+        assert got.shape == want.shape and np.array_equal(got, want), seed

@@ -76,3 +76,90 @@ def test_find_hand_prefers_the_moving_blob():
 
 def test_find_hand_none_without_skin():
     assert find_hand(grey_background(120, 160, np.random.default_rng(0))) is None
+
+
+def test_find_hand_on_a_still_stb_pair():
+    # a single real still (STB B1Counting frame 0): no motion, a face and a floral cloth;
+    # the skin-blob rule (motion_path=False) must find the hand, and its palm centre (largest
+    # inscribed circle) must land near STB's ground-truth palm joint in both views
+    import scipy.io as sio
+    stb = Path(__file__).parent / "data" / "stb_stereo_hand"
+    P = sio.loadmat(str(stb / "B1Counting_BB.mat"))["handPara"][:, :, 0]
+    cam = json.loads((stb / "camera_params.json").read_text())["BB2Stereo"]
+    for view, shift in (("left", 0.0), ("right", cam["baseline"])):
+        img = cv2.imread(str(stb / f"BB_{view}_0.png"))
+        u = cam["fx"] * (P[0] - shift) / P[2] + cam["tx"]
+        v = cam["fy"] * P[1] / P[2] + cam["ty"]
+        d = find_hand(img, motion_path=False)
+        assert d is not None, view
+        assert u.min() <= d.center[0] <= u.max() and v.min() <= d.center[1] <= v.max(), view
+        assert np.hypot(d.palm_center[0] - u[0], d.palm_center[1] - v[0]) < 25.0, view
+        assert d.mask[int(v[0]), int(u[0])], view          # the palm joint is in the hand mask
+
+
+def _hand_in_blob_boxwide(blob, hand_radii=2.3, wrist_radii=1.1, near=None, near_sigma=None):
+    """The box-wide formulation of `hand_in_blob` (every pixel of the blob's bounding box, as
+    it was written before the pixel-list version): the reference the fast one must match."""
+    H, W = blob.shape
+    ys, xs = np.nonzero(blob)
+    if xs.size < 3:
+        return None
+    x, y = int(xs.min()), int(ys.min())
+    w, h = int(xs.max()) - x + 1, int(ys.max()) - y + 1
+    dt = cv2.distanceTransform(np.pad(blob[y:y + h, x:x + w].astype(np.uint8), 1),
+                               cv2.DIST_L2, 5)[1:-1, 1:-1]
+    bx = [np.nonzero(blob[0])[0], np.nonzero(blob[-1])[0]]
+    by = [np.nonzero(blob[1:-1, 0])[0] + 1, np.nonzero(blob[1:-1, -1])[0] + 1]
+    tx = np.concatenate([bx[0], bx[1], np.zeros(len(by[0])), np.full(len(by[1]), W - 1)])
+    ty = np.concatenate([np.zeros(len(bx[0])), np.full(len(bx[1]), H - 1), by[0], by[1]])
+    yy, xx = np.ogrid[y:y + h, x:x + w]
+    pref = dt.copy()
+    entry = None
+    if tx.size:
+        entry = np.array([tx.mean(), ty.mean()])
+        far = np.hypot(xx - entry[0], yy - entry[1])
+        pref = pref * (0.5 + far / max(float(far.max()), 1.0))
+    if near is not None and near_sigma:
+        pref = pref * np.exp(-0.5 * ((xx - near[0]) ** 2 + (yy - near[1]) ** 2) / near_sigma ** 2)
+    py, px = np.unravel_index(int(np.argmax(pref)), pref.shape)
+    r = float(dt[py, px])
+    if r < 1.0:
+        return None
+    palm = np.array([px + x, py + y], np.float64)
+    hand = blob[y:y + h, x:x + w] & ((xx - palm[0]) ** 2 + (yy - palm[1]) ** 2
+                                     <= (hand_radii * r) ** 2)
+    if entry is not None and np.hypot(*(entry - palm)) > wrist_radii * r:
+        u = (entry - palm) / np.hypot(*(entry - palm))
+        hand &= (xx - palm[0]) * u[0] + (yy - palm[1]) * u[1] <= wrist_radii * r
+    if hand.sum() < 3:
+        return None
+    full = np.zeros((H, W), bool)
+    full[y:y + h, x:x + w] = hand
+    return full, r
+
+
+def test_hand_in_blob_matches_the_box_wide_reference():
+    # fresh random blobs (touching the border or not), with and without a `near` preference
+    from demograsp.tracking.skin import hand_in_blob, hand_pixels_in_blob
+    seed = int(np.random.SeedSequence().entropy % 2**32)
+    rng = np.random.default_rng(seed)
+    checked = 0
+    for _ in range(150):
+        H, W = (int(v) for v in rng.integers(4, 90, 2))
+        m = rng.random((H, W)) < rng.uniform(0.05, 0.95)
+        m = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
+        if rng.random() < 0.4:                       # a blob clear of the image border
+            pad = int(rng.integers(1, 8))
+            m = np.pad(m, pad)
+        kws = [{}, {"near": rng.uniform(0, max(m.shape), 2), "near_sigma": rng.uniform(2, 20)}]
+        for kw in kws:
+            ref, got = _hand_in_blob_boxwide(m, **kw), hand_in_blob(m, **kw)
+            assert (ref is None) == (got is None), seed
+            if ref is None:
+                continue
+            assert got[1] == ref[1] and np.array_equal(got[0], ref[0]), seed
+            xs, ys, r = hand_pixels_in_blob(m, **kw)
+            ry, rx = np.nonzero(ref[0])                   # row-major, like nonzero
+            assert r == ref[1] and np.array_equal(xs, rx) and np.array_equal(ys, ry), seed
+            checked += 1
+    assert checked > 50, seed

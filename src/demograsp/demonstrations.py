@@ -28,6 +28,10 @@ from demograsp.io import read_json, write_csv, write_json
 FORMAT_VERSION = 1
 GRASP_WINDOW_S = 0.6          # posture frames: this long before "stop"
 MAX_OBJECT_DISTANCE_M = 0.25  # farther than this from every object: warn
+# The tracker settings of the posture stage's re-seeded weight image, pinned so that the
+# patches (and a trained posture model) do not change when the hand tracker's defaults are
+# tuned for 3D accuracy: the weight-image centroid as the centre and its region margin.
+POSTURE_RESEED = {"center_estimate": "weights"}
 
 
 @dataclass
@@ -126,11 +130,15 @@ def track_patches(model, track, frames: np.ndarray, views: Sequence[str] = ("lef
     weights with `model.reseed` (the tracker's model is rebuilt from the skin pixels inside the
     tracked ellipse of that frame, grown by `model.grow`, and its step-2 weights taken there).
     With `model.norm == "moments"` the patch is normalised by the weight image's own moments.
-    Returns (patches (n, h, w), frame of each patch)."""
+    input="weights+pixels": each sample is the weight patch and the grey patch of the same
+    normalised region, (2, h, w).
+    Returns (patches (n, h, w) or (n, 2, h, w), frame of each patch)."""
     from demograsp.posture.eigenhands import weight_moments
     from demograsp.tracking.emshift import EMShiftTracker
 
-    reseed = model.input == "weights" and bool(getattr(model, "reseed", False))
+    uses_weights = model.input in ("weights", "weights+pixels")
+    both = model.input == "weights+pixels"
+    reseed = uses_weights and bool(getattr(model, "reseed", False))
     out, where = [], []
     for view in views:
         states = track.states_left if view == "left" else track.states_right
@@ -147,30 +155,36 @@ def track_patches(model, track, frames: np.ndarray, views: Sequence[str] = ("lef
                     continue
                 grow = float(getattr(model, "grow", 1.0))
                 try:
-                    st = EMShiftTracker().start(images[(view, f)], st.center,
-                                                st.cov * grow * grow)
+                    st = EMShiftTracker(**POSTURE_RESEED).start(
+                        images[(view, f)], st.center, st.cov * grow * grow)
                 except ValueError:
                     continue
-            if model.input == "weights":
+            if uses_weights:
                 c, cov = st.center, st.cov
                 if getattr(model, "norm", "ellipse") == "moments":
                     c, cov = weight_moments(st.weights, st.region[:2])
                     if not np.linalg.det(cov) > 1.0:
                         continue
-                out.append(model.patch(st.weights, c, cov, st.region[:2]))
+                wp = model.patch(st.weights, c, cov, st.region[:2])
+                if both:
+                    if images is None or (view, f) not in images:
+                        continue
+                    wp = np.stack([wp, model.patch(images[(view, f)], c, cov)])
+                out.append(wp)
             else:
                 if images is None or (view, f) not in images:
                     continue
                 out.append(model.patch(images[(view, f)], st.center, st.cov))
             where.append(f)
     if not out:
-        return np.zeros((0, model.size[1], model.size[0]), np.float32), np.zeros(0, int)
+        shape = (0, 2) if both else (0,)
+        return np.zeros(shape + (model.size[1], model.size[0]), np.float32), np.zeros(0, int)
     return np.stack(out), np.array(where, int)
 
 
 def needs_images(model) -> bool:
     """Whether `track_patches` needs the frames for this model."""
-    return model.input == "pixels" or bool(getattr(model, "reseed", False))
+    return model.input in ("pixels", "weights+pixels") or bool(getattr(model, "reseed", False))
 
 
 def view_images(recording, frames: Sequence[int]) -> dict:

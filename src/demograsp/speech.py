@@ -15,8 +15,11 @@ found only 25–75 % of the words at 10 dB here, with false alarms on "star", "s
      stock). Every word is its own class, the near-misses drawn four times as often. Trained on
      synthetic studio tracks (`make_training_set`) built from word clips at 0–30 dB in pink or
      babble noise; the shipped weights (`data/speech/keyword_model.npz`, see
-     `data/speech/make_model.py`) learned from all bundled voices plus real Speech Commands
-     recordings. `train_keyword_model(clips=load_word_clips(folder))` trains other words.
+     `data/speech/make_model.py`) learned from the 8 studio voices, 84 training-only voices
+     (`training_clips`) and real Speech Commands recordings, with speaking-rate and
+     vocal-tract-length augmentation: with only the 6 voices of a benchmark fold, voices it
+     had never heard scored F1 0.66 at 10 dB. `train_keyword_model(clips=load_word_clips(
+     folder))` trains other words.
    - `method="sphinx"`: pocketsphinx (its bundled English model) decodes each segment as one
      word of a JSGF grammar `keywords | filler words` with `bestpath=False`; any word of the CMU
      dictionary, no training — but it fails in noise (benchmark).
@@ -64,9 +67,12 @@ class Interval:
 
 # ----------------------------------------------------------------------------- front end
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=64)
 def _mel_filters(sr: int = SR, n_fft: int = NFFT, n_mels: int = N_MELS,
-                 fmin: float = 80.0, fmax: float = 7600.0) -> np.ndarray:
+                 fmin: float = 80.0, fmax: float = 7600.0, warp: float = 1.0) -> np.ndarray:
+    """Triangular mel filterbank (n_mels, n_fft//2+1). warp != 1 scales the frequency axis
+    (vocal-tract-length perturbation, Jaitly & Hinton 2013): a filter centred at f listens at
+    f / warp, as if the talker's formants sat `warp` times higher."""
     def hz2mel(f):
         return 2595.0 * np.log10(1.0 + np.asarray(f) / 700.0)
 
@@ -74,14 +80,15 @@ def _mel_filters(sr: int = SR, n_fft: int = NFFT, n_mels: int = N_MELS,
         return 700.0 * (10 ** (np.asarray(m) / 2595.0) - 1.0)
 
     edges = mel2hz(np.linspace(hz2mel(fmin), hz2mel(fmax), n_mels + 2))
-    freqs = np.arange(n_fft // 2 + 1) * sr / n_fft
+    freqs = np.arange(n_fft // 2 + 1) * sr / n_fft * warp
     lo, ce, hi = edges[:-2, None], edges[1:-1, None], edges[2:, None]
     fb = np.maximum(0.0, np.minimum((freqs - lo) / (ce - lo), (hi - freqs) / (hi - ce)))
     return fb / np.maximum(fb.sum(axis=1, keepdims=True), 1e-12)
 
 
-def log_mel(audio: np.ndarray) -> np.ndarray:
-    """(frames, N_MELS) log-mel energies in dB of 16 kHz audio (25 ms window, 10 ms hop)."""
+def log_mel(audio: np.ndarray, warp: float = 1.0) -> np.ndarray:
+    """(frames, N_MELS) log-mel energies in dB of 16 kHz audio (25 ms window, 10 ms hop);
+    warp: frequency-axis scaling for training-time augmentation (`_mel_filters`)."""
     x = np.asarray(audio, dtype=np.float32)
     if len(x) < WIN:
         x = np.pad(x, (0, WIN - len(x)))
@@ -89,7 +96,8 @@ def log_mel(audio: np.ndarray) -> np.ndarray:
     frames = np.lib.stride_tricks.sliding_window_view(x, WIN)[::HOP][:n]
     spec = np.fft.rfft(frames * np.hanning(WIN).astype(np.float32), NFFT, axis=1)
     power = spec.real ** 2 + spec.imag ** 2
-    return 10.0 * np.log10(power @ _mel_filters().T.astype(np.float32) + 1e-12)
+    fb = _mel_filters(warp=round(float(warp), 3)).T.astype(np.float32)
+    return 10.0 * np.log10(power @ fb + 1e-12)
 
 
 def noise_floor(L: np.ndarray, block_s: float = 4.0, q: float = 15.0) -> np.ndarray:
@@ -123,13 +131,13 @@ def prepare(audio: np.ndarray, sr: int) -> np.ndarray:
     return x
 
 
-def floor_normalised(audio16: np.ndarray, smooth: int = 5) -> np.ndarray:
+def floor_normalised(audio16: np.ndarray, smooth: int = 5, warp: float = 1.0) -> np.ndarray:
     """Log-mel energy above each band's noise floor (dB), (frames, N_MELS). The band powers
     are first averaged over `smooth` frames: a single 25 ms frame of noise in a narrow band
     fluctuates by ~6 dB, which would swamp the weak onset of a word at 5 dB SNR."""
     from scipy.ndimage import uniform_filter1d
 
-    L = log_mel(audio16)
+    L = log_mel(audio16, warp)
     if smooth > 1 and L.shape[0] > 1:
         L = 10.0 * np.log10(uniform_filter1d(10.0 ** (L / 10.0), smooth, axis=0) + 1e-12)
     return L - noise_floor(L)
@@ -182,6 +190,7 @@ FEAT_TAIL = 25     # frames kept after a segment ends (a weak final burst: start
 
 END_PRE = 24        # frames before a segment's end in the end window
 END_POST = 16       # frames after it
+FEAT_NORM = 0       # time-normalised window: the segment resampled to this many frames (0: off)
 
 
 def _pool(W: np.ndarray) -> np.ndarray:
@@ -197,8 +206,8 @@ def segment_features(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarr
     masked), a 0.4 s window around its end (the final burst — t, k or p — tells start from
     stark and stop from stock, and sits at a different place in every voice), its duration
     and peak. Vectorised over segments."""
-    n_feat = ((FEAT_PRE + FEAT_LEN) // FEAT_TPOOL + (END_PRE + END_POST) // FEAT_TPOOL) * \
-        (N_MELS // FEAT_FPOOL) + 2
+    n_feat = ((FEAT_PRE + FEAT_LEN) // FEAT_TPOOL + (END_PRE + END_POST) // FEAT_TPOOL
+              + FEAT_NORM) * (N_MELS // FEAT_FPOOL) + 2
     if not segments:
         return np.zeros((0, n_feat), dtype=np.float32)
     T = D.shape[0]
@@ -212,10 +221,26 @@ def segment_features(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarr
     W = Dp[pad + on[:, None] + rel]                                       # (n, t, bands)
     W = W * ((rel <= (off - on)[:, None] + FEAT_TAIL) & (on[:, None] + rel < T))[:, :, None]
     E = Dp[pad + off[:, None] + np.arange(-END_PRE, END_POST)[None, :]]
+    parts = []
+    if FEAT_NORM:
+        # the word itself stretched to FEAT_NORM frames: the same phone lands on the same
+        # feature whether the talker is quick or slow (mean of each stretch of frames)
+        span = int(max((off - on).max(), FEAT_NORM)) + 1
+        C = np.concatenate([np.zeros((len(on), 1, N_MELS), np.float32),
+                            np.cumsum(Dp[np.minimum(pad + on[:, None] + np.arange(span)[None, :],
+                                                    len(Dp) - 1)], axis=1)], axis=1)
+        k = np.arange(FEAT_NORM + 1)[None, :]
+        edges = np.round(k / FEAT_NORM * (off - on)[:, None]).astype(int)
+        edges = np.maximum.accumulate(edges - k, axis=1) + k      # strictly increasing
+        idx = np.arange(len(on))[:, None]
+        Sm = (C[idx, edges[:, 1:]] - C[idx, edges[:, :-1]]) / \
+            (edges[:, 1:] - edges[:, :-1])[:, :, None]
+        parts.append(Sm.reshape(len(on), FEAT_NORM, N_MELS // FEAT_FPOOL, FEAT_FPOOL)
+                     .mean(axis=3).reshape(len(on), -1) / 10.0)
     W, E = _pool(W), _pool(E)
     dur = np.minimum((off - on) * HOP / SR, 2.0)[:, None]
     peak = W.max(axis=1, keepdims=True)
-    feats = np.concatenate([W / 10.0, E / 10.0, dur, peak / 10.0], axis=1)
+    feats = np.concatenate([W / 10.0, E / 10.0] + parts + [dur, peak / 10.0], axis=1)
     return feats.astype(np.float32)
 
 
@@ -384,6 +409,39 @@ def load_word_clips(folder: str | Path, *, prefix: str = "", rel_db: float = -30
     return out
 
 
+def training_clips_path() -> Path:
+    return Path(str(resources.files("demograsp") / "data" / "speech" / "train_clips.npz"))
+
+
+@functools.lru_cache(maxsize=2)
+def _training_clips(path: str) -> dict[tuple[str, str], np.ndarray]:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("training clips not found", p)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            codes = z["mulaw"].astype(np.float32) / 127.0
+            parts = np.split(codes, np.cumsum(z["lengths"])[:-1])
+            keys = list(zip(z["voices"].astype(str), z["words"].astype(str)))
+    except (KeyError, ValueError, OSError) as exc:
+        raise ConfigError(f"not a training-clip file ({exc})", p) from None
+    mu = 255.0
+    out = {}
+    for k, y in zip(keys, parts):
+        x = (np.sign(y) * np.expm1(np.abs(y) * np.log1p(mu)) / mu).astype(np.float32)
+        x.setflags(write=False)
+        out[k] = x
+    return out
+
+
+def training_clips(path: str | Path | None = None) -> dict[tuple[str, str], np.ndarray]:
+    """The training-only voices ({(voice, word): float32 16 kHz}): 84 espeak-ng / flite voices
+    saying the keywords and the similar words (star, top, stark, stock, step), mu-law in
+    `data/speech/train_clips.npz` (`make_clips.py --extra`). Not studio voices: they exist so
+    the classifier hears many talkers (8 voices did not generalise to unheard ones)."""
+    return dict(_training_clips(str(training_clips_path() if path is None else path)))
+
+
 def _edit_distance(a: str, b: str) -> int:
     prev = list(range(len(b) + 1))
     for i, ca in enumerate(a, 1):
@@ -396,7 +454,8 @@ def _edit_distance(a: str, b: str) -> int:
 
 def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "stop"),
                       seed: int = 0, track_s: float = 12.0, clips=None,
-                      rate_jitter: float = 0.12, word_classes: bool = True
+                      rate_jitter: float = 0.12, word_classes: bool = True,
+                      vtlp: float = 0.0, focus_voices=None, focus_share: float = 0.0
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Segments and labels from synthetic tracks (the same segmentation as at run time).
 
@@ -408,8 +467,10 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     bursts, late or merged segments are "other". A second copy of each keyword, cut at its
     true onset ±30 ms, adds examples the segmenter missed. Speaking rates vary by
     ±`rate_jitter` (12 %; the studio uses ±8 %): resampling moves pitch and formants together,
-    a cheap stand-in for other talkers. ±25 % raised held-out F1 by 0.03–0.05 but cost the
-    studio's own voices 7 of 40 demonstrations, so it is not the default."""
+    a cheap stand-in for other talkers. vtlp: each track's features are computed with the
+    frequency axis warped by up to ±vtlp (`log_mel(warp=)`, another talker's vocal tract).
+    focus_voices, focus_share: that share of the tracks speaks with those voices only (the
+    shipped model keeps the studio's voices sharp while hearing 84 others)."""
     from demograsp.synth.audio import bundled_clips, compose_speech_track
 
     library = bundled_clips() if clips is None else dict(clips)
@@ -425,9 +486,15 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     weight = np.array([4.0 if min(_edit_distance(d, k) for k in keywords) <= 2 else 1.0
                        for d in distract])
     weight /= weight.sum()
+    focus = None
+    if focus_voices is not None and focus_share > 0:
+        focus = {k: v for k, v in library.items() if k[0] in set(focus_voices)}
+        if {w for _, w in focus} < set(keywords):
+            raise ConfigError("focus_voices lack a keyword")
     rng = np.random.default_rng(seed)
     X, y = [], []
     for _ in range(n_tracks):
+        lib = focus if focus is not None and rng.random() < focus_share else library
         t, events = 0.3 + rng.uniform(0, 0.5), []
         while t < track_s - 1.2:
             word = keywords[int(rng.integers(len(keywords)))] if rng.random() < 0.5 else \
@@ -437,10 +504,12 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
         snr = None if rng.random() < 0.08 else rng.uniform(0.0, 30.0)
         noise = ("pink", "pink", "babble", "mix")[int(rng.integers(4))]
         audio, truth = compose_speech_track(track_s, events, snr_db=snr, rng=rng,
-                                            noise=noise, clips=library,
+                                            noise=noise, clips=lib,
                                             rate_jitter=rate_jitter)
-        D = floor_normalised(audio)
-        segs = voice_activity(D)
+        segs = voice_activity(floor_normalised(audio))
+        # features of this track as heard by a talker with a longer / shorter vocal tract
+        D = floor_normalised(audio, warp=1.0 + rng.uniform(-vtlp, vtlp)) if vtlp else \
+            floor_normalised(audio)
         onsets = np.array([e["onset_s"] for e in truth])
         labels = []
         for a, _ in segs:
@@ -462,11 +531,15 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
 
 def train_keyword_model(out: str | Path | None = None, *, voices=None,
                         keywords=("start", "stop"), n_tracks: int = 300, seed: int = 0,
-                        clips=None, **params) -> KeywordClassifier:
+                        clips=None, vtlp: float = 0.0, rate_jitter: float = 0.12,
+                        focus_voices=None, focus_share: float = 0.0,
+                        **params) -> KeywordClassifier:
     """Train the segment classifier on synthetic tracks of `voices` (None: every voice in
-    `clips`); save it to `out` when given. params go to KeywordClassifier."""
+    `clips`); save it to `out` when given. vtlp, rate_jitter: see make_training_set; params
+    go to KeywordClassifier."""
     X, y = make_training_set(n_tracks, voices=voices, keywords=keywords, seed=seed,
-                             clips=clips)
+                             clips=clips, vtlp=vtlp, rate_jitter=rate_jitter,
+                             focus_voices=focus_voices, focus_share=focus_share)
     model = KeywordClassifier(seed=seed, **params).fit(X, y)
     if out is not None:
         model.save(out)

@@ -16,22 +16,40 @@ def register(subparsers) -> None:
     t = sub.add_parser("train", help="train a model on studio recordings")
     t.add_argument("recordings", metavar="RECORDING", nargs="+")
     t.add_argument("--out", required=True, help="model file (.npz)")
-    t.add_argument("--input", choices=("weights", "pixels"), default="weights")
-    t.add_argument("--components", type=int, default=10)
+    t.add_argument("--input", choices=("weights", "pixels", "weights+pixels"),
+                   default="weights+pixels",
+                   help="the tracker's weight image, the grey pixels, or both images of the "
+                        "normalised hand region (default, as the bundled model)")
+    t.add_argument("--features", choices=("patch", "hog"), default="hog",
+                   help="PCA of the standardised patch (eigen-hands) or of its histogram of "
+                        "oriented gradients (default, as the bundled model)")
+    t.add_argument("--hog-cell", type=int, default=8, help="HOG cell size in patch pixels")
+    t.add_argument("--components", type=int, default=40,
+                   help="PCA components (default 40, as the bundled model)")
+    t.add_argument("--whiten", dest="whiten", action="store_true", default=True,
+                   help="scale each PCA component to unit variance (the default, as the "
+                        "bundled model)")
+    t.add_argument("--no-whiten", dest="whiten", action="store_false",
+                   help="keep the PCA coordinates' variances (the best weights-only recipe: "
+                        "--input weights --components 20 --no-whiten, see "
+                        "docs/formats/demonstrations.md)")
     t.add_argument("--scale", type=float, default=1.5,
                    help="major-axis sigmas of the hand ellipse that fill half the patch")
     t.add_argument("--ellipse", choices=("truth", "track"), default="track",
                    help="hand regions from tracking the recording with the real tracker "
                         "(default: the same weight images the pipeline classifies) or from "
                         "the studio's truth (the tracker's weights for the true hand ellipse)")
-    t.add_argument("--classifier", choices=("knn", "lda", "logistic"), default="logistic")
+    t.add_argument("--classifier", choices=("knn", "lda", "logistic"), default="knn")
     t.add_argument("--size", default="32x32", help="patch size WxH (default 32x32)")
-    t.add_argument("--no-rotate", action="store_true",
-                   help="do not rotate the patch to the ellipse's major axis")
+    t.add_argument("--rotate", dest="rotate", action="store_true", default=False,
+                   help="rotate the patch to the ellipse's major axis (default: keep the "
+                        "image orientation, as the bundled model)")
+    t.add_argument("--no-rotate", dest="rotate", action="store_false",
+                   help="keep the image orientation (the default)")
     t.add_argument("--augment", type=int, default=0,
                    help="jittered copies of each training patch (tolerance to tracker "
                         "offsets; default 0)")
-    t.add_argument("--neighbors", type=int, default=5, help="k of the knn classifier")
+    t.add_argument("--neighbors", type=int, default=15, help="k of the knn classifier")
     t.add_argument("--grow", type=float, default=1.0,
                    help="weights with re-seeding: grow the tracked ellipse by this factor "
                         "before re-seeding (covers the whole hand; default 1)")
@@ -74,9 +92,11 @@ def _train(args: argparse.Namespace) -> int:
     model, s = train_posture(args.recordings, input=args.input, ellipse=args.ellipse,
                              augment=args.augment, n_components=args.components,
                              classifier=args.classifier, size=_size(args.size),
-                             scale=args.scale, rotate=not args.no_rotate,
-                             reseed=args.input == "weights" and not args.no_reseed,
+                             scale=args.scale, rotate=args.rotate,
+                             features=args.features, hog_cell=args.hog_cell,
+                             reseed=args.input != "pixels" and not args.no_reseed,
                              n_neighbors=args.neighbors, grow=args.grow, norm=args.norm,
+                             whiten=args.whiten,
                              window_s=args.window, progress=True)
     fa, da = per_demo_accuracy(model, s.X[args.input], s.y, s.demo)
     model.save(args.out, trained_on=[Path(r).name for r in args.recordings], ellipse=args.ellipse)
@@ -94,7 +114,8 @@ def _eval(args: argparse.Namespace) -> int:
     model = EigenHands.load(args.model) if args.model else load_bundled_model()
     s = PostureSamples.concat([recording_samples(r, (model.input,), model.size, model.scale,
                                                  model.rotate, index=k, progress=True,
-                                                 ellipse=args.ellipse, reseed=model.reseed)
+                                                 ellipse=args.ellipse, reseed=model.reseed,
+                                                 model=model)
                                for k, r in enumerate(args.recordings)])
     fa, da = per_demo_accuracy(model, s.X[model.input], s.y, s.demo)
     print(f"{len(s)} frames, {len(set(s.demo))} demonstrations: accuracy {fa:.3f} per frame, "

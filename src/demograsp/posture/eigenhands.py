@@ -3,7 +3,13 @@
 region (w_i = sqrt(o_b / r_b)), not the raw pixels, normalised with the tracked ellipse
 (centre, size, orientation) to a fixed size; PCA (scikit-learn) gives the eigenspace and a
 classifier in it gives the grasp type. `input="pixels"` runs the same pipeline on grey pixels
-for comparison.
+for comparison; `input="weights+pixels"` uses both images of the same normalised region.
+
+`features="patch"` is the eigenface method itself (PCA of the standardised patch);
+`features="hog"` first describes each normalised patch by a histogram of oriented gradients
+(Dalal & Triggs 2005: 8x8-pixel cells, 9 unsigned orientations, 2x2-cell blocks, L2-Hys), then
+PCA -- on held-out studio seeds the outline of the fingers generalises across skin tones,
+sleeves and objects where the patch's raw values do not (benchmarks/bench_posture.py).
 
 Models are saved as .npz (arrays only, no pickle): see docs/formats/demonstrations.md.
 """
@@ -21,7 +27,8 @@ from demograsp.errors import ConfigError
 from demograsp.io import atomic_path
 
 MODEL_VERSION = 1
-INPUTS = ("weights", "pixels")
+INPUTS = ("weights", "pixels", "weights+pixels")
+FEATURES = ("patch", "hog")
 CLASSIFIERS = ("knn", "lda", "logistic")
 NORMS = ("ellipse", "moments")
 
@@ -148,6 +155,47 @@ def skin_target_histogram(images: Sequence[np.ndarray], bins: tuple[int, int] = 
     return hist / hist.sum()
 
 
+# --------------------------------------------------------------------------- HOG
+def hog_features(patches: np.ndarray, cell: int = 8, bins: int = 9, block: int = 2
+                 ) -> np.ndarray:
+    """Histograms of oriented gradients of a batch of patches (n, h, w) -> (n, d).
+
+    Central-difference gradients, unsigned orientation split linearly between the two nearest
+    of `bins` bins, magnitude-weighted sums over `cell` x `cell` cells, and `block` x `block`
+    cell blocks (stride one cell) normalised L2-Hys (clip 0.2). Describes the hand's outline
+    independently of its grey level or weight scale (Dalal & Triggs 2005)."""
+    P = np.asarray(patches, np.float64)
+    if P.ndim == 2:
+        P = P[None]
+    n, h, w = P.shape
+    ch, cw = h // cell, w // cell
+    if ch < block or cw < block:
+        raise ValueError(f"patch {w}x{h} too small for {block}x{block} cells of {cell} px")
+    gx = np.zeros_like(P)
+    gy = np.zeros_like(P)
+    gx[:, :, 1:-1] = P[:, :, 2:] - P[:, :, :-2]
+    gy[:, 1:-1, :] = P[:, 2:, :] - P[:, :-2, :]
+    mag = np.hypot(gx, gy)[:, :ch * cell, :cw * cell]
+    pos = (np.mod(np.arctan2(gy, gx), np.pi) / np.pi * bins - 0.5)[:, :ch * cell, :cw * cell]
+    b0 = np.floor(pos).astype(np.int64)
+    frac = pos - b0
+    cells = ((np.arange(ch * cell) // cell)[:, None] * cw
+             + (np.arange(cw * cell) // cell)[None, :])          # (h', w') cell index
+    base = (np.arange(n)[:, None, None] * (ch * cw) + cells[None]) * bins
+    H = np.bincount((base + b0 % bins).ravel(), (mag * (1 - frac)).ravel(),
+                    minlength=n * ch * cw * bins)
+    H += np.bincount((base + (b0 + 1) % bins).ravel(), (mag * frac).ravel(),
+                     minlength=n * ch * cw * bins)
+    H = H.reshape(n, ch, cw, bins)
+    nb_y, nb_x = ch - block + 1, cw - block + 1
+    B = np.stack([H[:, i:i + nb_y, j:j + nb_x] for i in range(block) for j in range(block)],
+                 axis=3).reshape(n, nb_y, nb_x, -1)
+    B = B / np.sqrt((B * B).sum(-1, keepdims=True) + 1e-6)
+    B = np.minimum(B, 0.2)
+    B = B / np.sqrt((B * B).sum(-1, keepdims=True) + 1e-6)
+    return B.reshape(n, -1)
+
+
 # --------------------------------------------------------------------------- the estimator
 def _softmax(z: np.ndarray) -> np.ndarray:
     z = z - z.max(axis=1, keepdims=True)
@@ -159,8 +207,14 @@ class EigenHands:
     """View-based PCA + classifier on normalised hand patches (module docstring).
 
     fit(X, y): X (n, h, w) or (n, h*w) patches from `normalize_hand` (or the `patch`
-    helper), y labels (grasp type names). Learned attributes: `mean_`, `components_`,
-    `explained_variance_`, `classes_`, and the classifier's arrays.
+    helper) -- for input="weights+pixels" (n, 2, h, w): the weight patch and the grey patch of
+    the same region --, y labels (grasp type names). Learned attributes: `mean_`,
+    `components_`, `explained_variance_`, `classes_`, and the classifier's arrays.
+
+    features: "patch" (eigen-hands on the standardised patch) or "hog" (PCA of the patch's
+    HOG descriptor, `hog_features` with `hog_cell`). rotate: turn the patch to the ellipse's
+    major axis; with a fixed camera the hand's image orientation is itself a cue and the axis
+    of a roundish hand region is unstable (off for the bundled model: measured better).
 
     reseed (weights only): the weight image is recomputed for each frame with the tracker's
     model rebuilt from the skin pixels inside the tracked ellipse (`EMShiftTracker.start`), so
@@ -178,7 +232,7 @@ class EigenHands:
                  size: tuple[int, int] = (32, 32), scale: float = 1.5, rotate: bool = True,
                  classifier: str = "logistic", n_neighbors: int = 5, whiten: bool = True,
                  random_state: int = 0, reseed: bool = False, grow: float = 1.0,
-                 norm: str = "ellipse") -> None:
+                 norm: str = "ellipse", features: str = "patch", hog_cell: int = 8) -> None:
         if input not in INPUTS:
             raise ValueError(f"input must be one of {INPUTS}, not {input!r}")
         if classifier not in CLASSIFIERS:
@@ -187,6 +241,10 @@ class EigenHands:
             raise ValueError(f"norm must be one of {NORMS}, not {norm!r}")
         if not grow > 0:
             raise ValueError(f"grow must be > 0, not {grow!r}")
+        if features not in FEATURES:
+            raise ValueError(f"features must be one of {FEATURES}, not {features!r}")
+        if int(hog_cell) < 2:
+            raise ValueError(f"hog_cell must be >= 2 pixels, not {hog_cell!r}")
         self.n_components = int(n_components)
         self.input = input
         self.size = (int(size[0]), int(size[1]))
@@ -199,6 +257,13 @@ class EigenHands:
         self.reseed = bool(reseed)
         self.grow = float(grow)
         self.norm = norm
+        self.features = features
+        self.hog_cell = int(hog_cell)
+
+    @property
+    def channels(self) -> int:
+        """Patches per sample: 2 for input="weights+pixels" (weights, grey), else 1."""
+        return 2 if self.input == "weights+pixels" else 1
 
     # ----------------------------------------------------------------- inputs
     def patch(self, image: np.ndarray, center: Sequence[float], cov: np.ndarray,
@@ -208,16 +273,30 @@ class EigenHands:
         return normalize_hand(image, center, cov, self.size, self.scale, self.rotate, offset)
 
     def _prepare(self, X) -> np.ndarray:
+        """Patches -> feature rows: per channel the standardised patch (features="patch") or
+        its HOG descriptor (features="hog"), channels side by side."""
         X = np.asarray(X, np.float64)
-        if X.ndim == 3:
-            X = X.reshape(len(X), -1)
-        if X.ndim != 2 or X.shape[1] != self.size[0] * self.size[1]:
-            raise ValueError(f"patches must be (n, {self.size[1]}, {self.size[0]}) or "
-                             f"(n, {self.size[0] * self.size[1]}), got {X.shape}")
-        # per-patch standardisation: invariance to the weight scale / illumination
-        X = X - X.mean(axis=1, keepdims=True)
-        sd = X.std(axis=1, keepdims=True)
-        return X / np.where(sd > 1e-9, sd, 1.0)
+        w, h = self.size
+        c = self.channels
+        if c == 1 and X.ndim == 2 and X.shape[1] == w * h:
+            X = X.reshape(len(X), h, w)
+        if c == 1 and X.ndim == 3:
+            X = X[:, None]
+        if X.ndim != 4 or X.shape[1:] != (c, h, w):
+            want = f"(n, {h}, {w})" if c == 1 else f"(n, 2, {h}, {w}) (weights, pixels)"
+            raise ValueError(f"patches must be {want}, got {X.shape}")
+        parts = []
+        for k in range(c):
+            P = X[:, k]
+            if self.features == "hog":
+                parts.append(hog_features(P, self.hog_cell))
+                continue
+            # per-patch standardisation: invariance to the weight scale / illumination
+            P = P.reshape(len(P), -1)
+            P = P - P.mean(axis=1, keepdims=True)
+            sd = P.std(axis=1, keepdims=True)
+            parts.append(P / np.where(sd > 1e-9, sd, 1.0))
+        return parts[0] if c == 1 else np.hstack(parts)
 
     # ----------------------------------------------------------------- fit / predict
     def fit(self, X, y) -> "EigenHands":
@@ -263,10 +342,14 @@ class EigenHands:
         Z = self.transform(X)
         C = len(self.classes_)
         if self.classifier == "knn":
-            d2 = ((Z[:, None, :] - self.train_z_[None, :, :]) ** 2).sum(-1)
+            T = self.train_z_
+            # squared distances by |a|^2 + |b|^2 - 2ab: (n, n_train) memory, not (n, n_train, k)
+            d2 = np.maximum((Z * Z).sum(1)[:, None] + (T * T).sum(1)[None, :] - 2.0 * Z @ T.T,
+                            0.0)
             k = min(self.n_neighbors, len(self.train_z_))
             nn = np.argpartition(d2, k - 1, axis=1)[:, :k]
-            dn = np.sqrt(np.take_along_axis(d2, nn, 1))
+            # the k chosen distances exactly (the expansion loses precision near 0)
+            dn = np.sqrt(((Z[:, None, :] - T[nn]) ** 2).sum(-1))
             w = 1.0 / (dn + 1e-6)
             P = np.zeros((len(Z), C))
             np.add.at(P, (np.repeat(np.arange(len(Z)), k), self.train_y_[nn].ravel()),
@@ -304,7 +387,8 @@ class EigenHands:
                       rotate=self.rotate, classifier=self.classifier,
                       n_neighbors=self.n_neighbors, whiten=self.whiten,
                       random_state=self.random_state, reseed=self.reseed,
-                      grow=self.grow, norm=self.norm, classes=self.classes_,
+                      grow=self.grow, norm=self.norm, features=self.features,
+                      hog_cell=self.hog_cell, classes=self.classes_,
                       mean=self.mean_, components=self.components_,
                       explained_variance=self.explained_variance_)
         if self.classifier == "knn":
@@ -332,7 +416,9 @@ class EigenHands:
                     int(z["n_neighbors"]), bool(z["whiten"]), int(z["random_state"]),
                     bool(z["reseed"]) if "reseed" in z.files else False,
                     float(z["grow"]) if "grow" in z.files else 1.0,
-                    str(z["norm"]) if "norm" in z.files else "ellipse")
+                    str(z["norm"]) if "norm" in z.files else "ellipse",
+                    str(z["features"]) if "features" in z.files else "patch",
+                    int(z["hog_cell"]) if "hog_cell" in z.files else 8)
             m.classes_ = z["classes"].astype(str)
             m.mean_, m.components_ = z["mean"], z["components"]
             m.explained_variance_ = z["explained_variance"]

@@ -50,7 +50,7 @@ def truth_track(rec, frames: Sequence[int], features: str = "color+texture"):
     from demograsp.tracking.emshift import EMShiftTracker
     from demograsp.tracking.stereo import HandTrack
 
-    from demograsp.demonstrations import view_images
+    from demograsp.demonstrations import POSTURE_RESEED, view_images
 
     F = rec.truth().frames
     for c in ("l_mx", "l_my", "l_cov_xx", "l_cov_xy", "l_cov_yy", "r_mx", "r_my"):
@@ -70,7 +70,8 @@ def truth_track(rec, frames: Sequence[int], features: str = "color+texture"):
                     or np.linalg.det(cov) <= 1.0:
                 continue
             try:
-                states[v][f] = EMShiftTracker(features).start(images[(view, f)], c, cov)
+                states[v][f] = EMShiftTracker(features, **POSTURE_RESEED).start(
+                    images[(view, f)], c, cov)
                 lost[v][f] = False
             except ValueError:
                 continue
@@ -179,9 +180,12 @@ def recording_samples(path: str | Path, inputs: Sequence[str] = ("weights",),
             y += [label] * (got or 0)
             demo += [index * 1000 + j] * (got or 0)
     h, w = size[1], size[0]
-    return PostureSamples({k: (np.concatenate(v) if v else np.zeros((0, h, w), np.float32))
-                           for k, v in X.items()}, np.array(y, str), np.array(demo, int),
-                          np.full(len(y), index, int))
+
+    def empty(kind):
+        return np.zeros(((0, 2) if kind == "weights+pixels" else (0,)) + (h, w), np.float32)
+
+    return PostureSamples({k: (np.concatenate(v) if v else empty(k)) for k, v in X.items()},
+                          np.array(y, str), np.array(demo, int), np.full(len(y), index, int))
 
 
 def train_posture(recordings: Sequence[str | Path], input: str = "weights",

@@ -284,13 +284,16 @@ def _demo_table(plan: StudioPlan, fps: float) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
-# The studio hand's visible-blob centre -> palm centre, left-camera frame (x right, y down,
-# z forward), metres: the median of truth - track over the demonstrations of two studio
-# recordings rendered only to measure it (box seed 11, bottle seed 12, 320x240; never the
-# recordings it is evaluated on; `tracking.stereo.estimate_offset`). Mostly depth: the palm
-# centre lies inside the hand, behind the surface the cameras see. A hand-model calibration
-# like this must be re-measured when the tracker or the studio's hand changes.
-HAND_PALM_OFFSET_LEFT = (-0.027, -0.021, 0.056)
+# The studio hand's visible-surface centre (the dense-stereo hand point, `correspondence=
+# "dense"`) -> palm centre, left-camera frame (x right, y down, z forward), metres: the median
+# of truth - filtered track over the frames where both views track, on three studio
+# recordings rendered only to measure it (box seed 11, bottle seed 12, book seed 13, two
+# demonstrations each, 320x240 and 640x480, skin initialisation; never the recordings it is
+# evaluated on; benchmarks/bench_stereo.py). Mostly depth: the palm centre lies on the palm,
+# behind the back of the hand the cameras see. A hand-model calibration like this must be
+# re-measured when the tracker, the pairing or the studio's hand changes (it was
+# (-0.027, -0.021, 0.056) for the NCC "match" pairing).
+HAND_PALM_OFFSET_LEFT = (-0.026, -0.022, 0.039)
 
 
 def studio_tracking_hints() -> dict:
@@ -299,7 +302,7 @@ def studio_tracking_hints() -> dict:
 
     return {"workspace_robot": [list(r) for r in hand_workspace()],
             "palm_offset_left": list(HAND_PALM_OFFSET_LEFT),
-            "correspondence": "match", "match_search": 6, "init_wait_frames": 5}
+            "correspondence": "dense", "match_search": 6, "init_wait_frames": 5}
 
 
 def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, seed: int = 0,

@@ -24,17 +24,49 @@ Beyond the paper (each an option, chosen by bench_tracking.py):
   around the initial target (2.5..4 sigma) shares are down-weighted, o_b <- o_b^2 / (o_b + l g_b)
   (cf. Comaniciu's background-weighted histogram). Over the studio's skin-hued wood this took
   the median error from 8 to 4 px and stopped the ellipse growing to the area guard.
-- reported centre (`center_estimate="weights"`): the centroid of the hand segment inside the
-  region -- pixels with step-2 weight >= 1 (bin more frequent in the model than in the
-  region) or whose bin is hand with probability >= 0.9 by the start frame's target-vs-ring
-  histograms (`hand_prob_`). The EM fixed point is a mode of the kernel-weighted density,
-  pulled toward the dense palm and away from thin fingers and thumb (about 2-4 px on the
-  studio hands). The EM state itself (`TrackState.em_center`) drives the next frame.
+- reported centre. The EM fixed point is a mode of the kernel-weighted density, pulled toward
+  the dense palm and away from thin fingers and thumb; the truth users mean (and the studio's)
+  is the centroid of the whole hand. The EM state itself (`TrackState.em_center`) drives the
+  next frame; `center` is the centroid of a hand segment:
+  * `center_estimate="weights"` (the previous default): pixels inside the kernel's 2.5-sigma
+    cut with step-2 weight >= 1 or hand posterior `hand_prob_` >= 0.9 (from the start
+    frame's target-vs-ring histograms). Measured against the studio's hand masks, its error
+    (median 3.2-3.7 px on the box / bottle recordings) is bias, not noise: the mean offset is
+    ~2.7-2.9 px of it, toward the palm. Two causes, each measured: the cut itself (a
+    perfectly classified segment cut at 2.5 sigma of the tracked ellipse is still 2.1-2.8 px
+    off -- thumb and finger tips reach past it, and the ellipse is ~0.85x the hand's area)
+    and the per-pixel rule's misses (recall 0.5-0.8: thumb, nails, shading).
+  * `center_estimate="segment"` (default): the segment is looked for in a wider window
+    (`segment_sigmas` = 3.5) and bounded by connectivity instead of the kernel: pixels whose
+    posterior pooled over 3x3 reaches `segment_pooled` (0.7) or whose own reaches 0.9, in the
+    8-connected components that reach the 1-sigma core. It is trusted only where the start
+    frame shows the classifier separates hand from surroundings: its false-alarm rate on the
+    start ring (`segment_fpr_`) must be <= `segment_max_fpr` (0.03; measured 0.014-0.016 on
+    the studio's box/bottle recordings, 0.047 on the tan hand over its same-coloured table,
+    0.11-0.13 on procedural wood, 0.09 on the real video); otherwise "weights" is used.
+    Studio median error 3.65 / 3.18 -> 2.22 / 1.21 px (box, bottle), tan and wood unchanged.
+- pixel budget (`pixel_budget`, 10000): the kernel ellipse is sampled every `step`-th pixel
+  so that it holds at most about that many pixels -- a near, large hand (the real video's,
+  sigma ~32 px) costs what a studio hand does; weights stay full-resolution (nearest
+  sample). Studio hands (sigma ~19 px) stay at step 1.
 - palm refinement (`refine="palm"`, off by default; on in `demograsp track` for videos): re-
   centre on the hand part of the skin blob under the ellipse (largest inscribed circle,
-  forearm cut at the wrist), skipped when skin covers most of the surroundings. On the real
-  video the plain tracker slides down the forearm (same colour, same texture); this keeps it
-  on the hand.
+  forearm cut at the wrist), on the tracker's sampling grid. On the real video the plain
+  tracker slides down the forearm (same colour, same texture); this keeps it on the hand.
+  It switches itself off for the whole track when the start ring is skin-hued (skin-mask
+  fraction `ring_skin_` > `refine_max_ring_skin` = 0.2; studio tables 0.37-0.45 and
+  procedural wood 1.0, where blobs mean nothing and the refinement lost the tan hand; the
+  real video 0.09), and per frame when skin covers most of the surroundings. While it is
+  on, EM only has to follow the motion (further iterations slide down the forearm): at most
+  `refine_max_iter` iterations on a sparser grid (`refine_pixel_budget`, 4000). The cap was
+  5 (Zivkovic's demo); EM hit it on 97 % of the real video's frames without converging, and
+  1 or 2 iterations track as well (bench_tracking.py, same run, 600 frames: centre in the
+  labelled box 97.0 / 97.2 / 96.5 % at 5 / 2 / 1, IoU >= 0.3 95.2 / 94.8 / 94.7 %), so 2.
+  Only the reported state is finished (score, weight image): EM's own final state is
+  neither scored (the refinement's gate uses the last iteration's histogram) nor given a
+  weight image, and the refined state reuses EM's bin image when it covers it. Real video,
+  this path, each against CamShift in its own run: 3.09 ms/frame = 5.9x CamShift before,
+  1.26 ms = 2.5x after (Dec 2026; 1.70 ms = 3.4x with the old cap of 5 on the new code).
 
 Loss and re-acquisition: the score is the Bhattacharyya coefficient of the model and the
 final region histogram; below `lost_threshold` the target is lost. While lost, every frame is
@@ -45,13 +77,14 @@ best is accepted when its score reaches `reacquire_threshold`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from demograsp.errors import ConfigError
-from demograsp.tracking.features import FeatureExtractor, bhattacharyya, histogram
+from demograsp.tracking.features import FeatureExtractor, bhattacharyya, histogram, subsample
 
 
 def kernel_second_moment(radius: float) -> float:
@@ -105,10 +138,13 @@ def ellipse_box(center: np.ndarray, cov: np.ndarray, n_sigma: float, shape: tupl
                 margin: float = 1.0) -> tuple[int, int, int, int]:
     """Integer box (x0, y0, x1, y1), clipped to the frame, around the n-sigma ellipse * margin."""
     H, W = shape[:2]
-    hx, hy = margin * n_sigma * np.sqrt(np.maximum(np.diag(cov), 1e-6)) + 1.0
+    # scalar math: called several times per EM iteration, where numpy's per-call cost shows
+    s = margin * n_sigma
+    hx = s * math.sqrt(max(float(cov[0][0]), 1e-6)) + 1.0
+    hy = s * math.sqrt(max(float(cov[1][1]), 1e-6)) + 1.0
     cx, cy = float(center[0]), float(center[1])
-    x0, x1 = int(np.floor(max(cx - hx, 0))), int(np.ceil(min(cx + hx + 1, W)))
-    y0, y1 = int(np.floor(max(cy - hy, 0))), int(np.ceil(min(cy + hy + 1, H)))
+    x0, x1 = math.floor(max(cx - hx, 0)), math.ceil(min(cx + hx + 1, W))
+    y0, y1 = math.floor(max(cy - hy, 0)), math.ceil(min(cy + hy + 1, H))
     return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
 
 
@@ -124,6 +160,19 @@ def mask_moments(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c, cov
 
 
+def _fast_moments(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`mask_moments` of pixel lists, with 1-D reductions (the palm refinement's per-frame use;
+    equal up to rounding)."""
+    x, y = xs.astype(np.float64), ys.astype(np.float64)
+    cx, cy = x.mean(), y.mean()
+    x -= cx
+    y -= cy
+    n = float(x.size)
+    xy = float(x @ y) / n
+    return np.array([cx, cy]), np.array([[float(x @ x) / n + 1 / 12.0, xy],
+                                         [xy, float(y @ y) / n + 1 / 12.0]])
+
+
 def _inv2(cov: np.ndarray) -> tuple[float, float, float]:
     """(a, b, c) of the inverse of a symmetric 2x2 matrix [[a, b], [b, c]]."""
     xx, xy, yy = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
@@ -131,35 +180,66 @@ def _inv2(cov: np.ndarray) -> tuple[float, float, float]:
     return yy / det, -xy / det, xx / det
 
 
-def _eig2(cov: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """Eigenvalues (small, large) and the large one's unit eigenvector of a symmetric 2x2."""
-    xx, xy, yy = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
-    m, d = 0.5 * (xx + yy), np.hypot(0.5 * (xx - yy), xy)
+def _eig2f(xx: float, xy: float, yy: float) -> tuple[float, float, float, float]:
+    """Eigenvalues (small, large) and the large one's unit eigenvector (vx, vy) of the
+    symmetric 2x2 [[xx, xy], [xy, yy]], closed form on Python floats (no numpy call: this runs
+    several times per EM iteration)."""
+    m, d = 0.5 * (xx + yy), float(np.hypot(0.5 * (xx - yy), xy))
     l1, l2 = m - d, m + d
     if d < 1e-12:
-        return l1, l2, np.array([1.0, 0.0])
-    v = np.array([l2 - yy, xy]) if abs(xy) > 1e-12 or xx >= yy else np.array([0.0, 1.0])
-    if not np.any(v):
-        v = np.array([1.0, 0.0])
-    return l1, l2, v / np.hypot(v[0], v[1])
+        return l1, l2, 1.0, 0.0
+    vx, vy = (l2 - yy, xy) if abs(xy) > 1e-12 or xx >= yy else (0.0, 1.0)
+    if vx == 0.0 and vy == 0.0:
+        vx = 1.0
+    n = float(np.hypot(vx, vy))
+    return l1, l2, vx / n, vy / n
+
+
+def _eig2(cov: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Eigenvalues (small, large) and the large one's unit eigenvector of a symmetric 2x2."""
+    l1, l2, vx, vy = _eig2f(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1]))
+    return l1, l2, np.array([vx, vy])
 
 
 def _det2(cov: np.ndarray) -> float:
-    return float(cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[1, 0])
+    c = cov.tolist() if isinstance(cov, np.ndarray) else cov
+    return float(c[0][0] * c[1][1] - c[0][1] * c[1][0])
 
 
 class _Region:
     """Bin indices of a box of the frame (computed once per box) and its pixel grid."""
 
     def __init__(self, fx: FeatureExtractor | None, frame: np.ndarray | None,
-                 box: tuple[int, int, int, int]):
+                 box: tuple[int, int, int, int], step: int = 1):
         self.box = box
+        self.step = st = max(int(step), 1)
         x0, y0, x1, y1 = box
-        self.w = x1 - x0
-        self.bins2d = fx.bin_image(frame, box) if fx is not None else None
+        self.bins2d = fx.bin_image(frame, box, st) if fx is not None else None
         self.bins = self.bins2d.ravel() if self.bins2d is not None else None
-        self.gx = np.arange(x0, x1, dtype=np.float32)
-        self.gy = np.arange(y0, y1, dtype=np.float32)
+        self.gx = np.arange(x0, x1, st, dtype=np.float32)
+        self.gy = np.arange(y0, y1, st, dtype=np.float32)
+        self.w = len(self.gx)
+        self._xf: np.ndarray | None = None
+        self._yf: np.ndarray | None = None
+
+    def sub(self, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bins, xs, ys) of the grid samples inside `box` (which this region contains)."""
+        x0, y0 = self.box[0], self.box[1]
+        st = self.step
+        i0, i1 = -(-(box[1] - y0) // st), -(-(box[3] - y0) // st)
+        j0, j1 = -(-(box[0] - x0) // st), -(-(box[2] - x0) // st)
+        return self.bins2d[i0:i1, j0:j1], self.gx[j0:j1], self.gy[i0:i1]
+
+    def full_res(self, values: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+        """values[bins2d] for every pixel of `box` (nearest grid sample at step > 1)."""
+        x0, y0 = self.box[0], self.box[1]
+        st = self.step
+        if st == 1:
+            return values[self.bins2d[box[1] - y0:box[3] - y0, box[0] - x0:box[2] - x0]]
+        ky = np.minimum((np.arange(box[1], box[3]) - y0 + st // 2) // st, len(self.gy) - 1)
+        kx = np.minimum((np.arange(box[0], box[2]) - x0 + st // 2) // st, len(self.gx) - 1)
+        # look the values up on the sparse grid, then spread them (np.take beats fancy indexing)
+        return np.take(np.take(values[self.bins2d], ky, 0), kx, 1)
 
     def contains(self, box: tuple[int, int, int, int], shape: tuple[int, ...]) -> bool:
         x0, y0, x1, y1 = self.box
@@ -179,9 +259,12 @@ class _Region:
         return d2.ravel()
 
     def coords(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """x, y (float64) of flat indices."""
-        yi, xi = np.divmod(idx, self.w)
-        return self.gx[xi].astype(np.float64), self.gy[yi].astype(np.float64)
+        """x, y (float64) of flat indices (the flat coordinate images are built once per region:
+        the EM iterations look them up every iteration)."""
+        if self._xf is None:
+            self._xf = np.tile(self.gx.astype(np.float64), len(self.gy))
+            self._yf = np.repeat(self.gy.astype(np.float64), self.w)
+        return self._xf[idx], self._yf[idx]
 
 
 class EMShiftTracker:
@@ -202,11 +285,14 @@ class EMShiftTracker:
                  reacquire: bool = True, n_candidates: int = 3,
                  background_weighting: float = 5.0, model_pixels: str = "mask",
                  refine: str | None = None, max_skin_fraction: float = 0.55,
-                 center_estimate: str = "weights", segment_threshold: float = 1.0,
-                 segment_prob: float = 0.9,
+                 center_estimate: str = "segment", segment_threshold: float = 1.0,
+                 segment_prob: float = 0.9, segment_pooled: float = 0.7,
+                 segment_max_fpr: float = 0.03, refine_max_ring_skin: float = 0.2,
+                 refine_max_iter: int = 2, refine_pixel_budget: int | None = 4000,
                  model_sigmas: float = 2.0, segment_sigmas: float | None = None,
                  lbp_quantiser: str = "orient", hue_offset: int = 0,
-                 lbp_smoothing: float = 0.8, lbp_tolerance: int = 3) -> None:
+                 lbp_smoothing: float = 0.8, lbp_tolerance: int = 3,
+                 pixel_budget: int | None = 10000) -> None:
         self.fx = FeatureExtractor(features, bins, lbp_quantiser=lbp_quantiser,
                                    hue_offset=hue_offset, lbp_smoothing=lbp_smoothing,
                                    lbp_tolerance=lbp_tolerance)
@@ -236,14 +322,30 @@ class EMShiftTracker:
         if refine not in (None, "palm"):
             raise ConfigError(f"refine must be None or 'palm', got {refine!r}")
         self.refine = refine
-        if center_estimate not in ("em", "weights"):
-            raise ConfigError(f"center_estimate must be 'em' or 'weights', got {center_estimate!r}")
+        if center_estimate not in ("em", "weights", "segment"):
+            raise ConfigError("center_estimate must be 'em', 'weights' or 'segment', got "
+                              f"{center_estimate!r}")
         self.center_estimate = center_estimate
         self.segment_threshold = float(segment_threshold)
         self.segment_prob = float(segment_prob)
+        self.segment_pooled = float(segment_pooled)
+        self.segment_max_fpr = float(segment_max_fpr)
+        self.segment_fpr_: float = 1.0
+        self.refine_max_ring_skin = float(refine_max_ring_skin)
+        self.refine_max_iter = int(refine_max_iter)
+        self.refine_pixel_budget = int(refine_pixel_budget) if refine_pixel_budget else 0
+        self._refining = False
+        self.ring_skin_: float = 1.0
         self.model_sigmas = float(model_sigmas)
-        self.segment_sigmas = self.kernel_sigmas if segment_sigmas is None else float(segment_sigmas)
+        if segment_sigmas is None:
+            segment_sigmas = 3.5 if center_estimate == "segment" else self.kernel_sigmas
+        self.segment_sigmas = float(segment_sigmas)
+        # the EM region's box is made large enough for the segment window (one feature pass)
+        self._segment_margin = max(1.25, self.segment_sigmas / self.kernel_sigmas
+                                   if center_estimate == "segment" else 1.25)
+        self._region_margin = self._segment_margin
         self.max_skin_fraction = float(max_skin_fraction)
+        self.pixel_budget = int(pixel_budget) if pixel_budget else 0
         self.model_: np.ndarray | None = None
         self.hand_prob_: np.ndarray | None = None
         self.state_: TrackState | None = None
@@ -305,12 +407,60 @@ class EMShiftTracker:
             if bw.sum() > 0:
                 model = bw / bw.sum()
         self.model_ = model
+        self.segment_fpr_ = self._segment_false_rate(frame_bgr, center, cov, mask)
+        self.ring_skin_ = self._ring_skin_fraction(frame_bgr, center, cov, mask)
+        # with the palm refinement on and the segment untrusted, EM's region need not hold the
+        # segment window: the kernel's box x 1.25 (a fifth less area to compute features on).
+        # Not otherwise: leaving the region skips that iteration's convergence test, so the
+        # margin changes the iterations the unrefined tracker runs.
+        refining = self.refine == "palm" and self.ring_skin_ <= self.refine_max_ring_skin
+        self._region_margin = 1.25 if refining and self.segment_fpr_ > self.segment_max_fpr \
+            else self._segment_margin
         self.ref_area_ = float(np.sqrt(np.linalg.det(cov)))
         self.ref_cov_ = cov.copy()
         self.velocity_ = np.zeros(2)
         self.n_frames_ = 0
         self.state_ = self._finish(region, center, cov, 0, lost=False, frame=frame_bgr)
         return self.state_
+
+    def _hand_segment(self, bins: np.ndarray) -> np.ndarray:
+        """Pixels (bool, shape of `bins`) whose hand posterior, pooled over 3x3, reaches
+        `segment_pooled` or whose own posterior reaches `segment_prob`."""
+        p = self.hand_prob_.astype(np.float32)[bins]
+        pooled = cv2.blur(p, (3, 3), borderType=cv2.BORDER_REPLICATE)
+        return (pooled >= self.segment_pooled) | (p >= self.segment_prob)
+
+    def _segment_false_rate(self, frame: np.ndarray, center: np.ndarray, cov: np.ndarray,
+                            mask: np.ndarray | None) -> float:
+        """Fraction of the start frame's surroundings (the 2.5..4 sigma ring, minus the mask)
+        that `_hand_segment` calls hand: how far the wide segment can be trusted."""
+        if self.center_estimate != "segment" or self.hand_prob_ is None:
+            return 1.0
+        reg = _Region(self.fx, frame, ellipse_box(center, cov, 4.0, frame.shape))
+        d2 = reg.mahalanobis2(center, cov).reshape(reg.bins2d.shape)
+        ring = (d2 >= self.kernel_sigmas ** 2) & (d2 < 16.0)
+        if mask is not None:
+            x0, y0, x1, y1 = reg.box
+            ring &= ~mask[y0:y1, x0:x1]
+        if ring.sum() < 10:
+            return 1.0
+        return float(self._hand_segment(reg.bins2d)[ring].mean())
+
+    def _ring_skin_fraction(self, frame: np.ndarray, center: np.ndarray, cov: np.ndarray,
+                            mask: np.ndarray | None) -> float:
+        """Fraction of skin-coloured pixels (`skin.skin_mask`) in the start ring (2.5..4 sigma,
+        minus the mask): above `refine_max_ring_skin` the surroundings are skin-hued (a wooden
+        table) and skin blobs cannot delimit the hand, so `refine="palm"` stays off."""
+        from demograsp.tracking.skin import skin_mask
+        box = ellipse_box(center, cov, 4.0, frame.shape)
+        x0, y0, x1, y1 = box
+        d2 = _Region(None, None, box).mahalanobis2(center, cov).reshape(y1 - y0, x1 - x0)
+        ring = (d2 >= self.kernel_sigmas ** 2) & (d2 < 16.0)
+        if mask is not None:
+            ring &= ~mask[y0:y1, x0:x1]
+        if ring.sum() < 10:
+            return 1.0
+        return float(skin_mask(frame[y0:y1, x0:x1])[ring].mean())
 
     def _ring_histogram(self, frame: np.ndarray, center: np.ndarray, cov: np.ndarray,
                         mask: np.ndarray | None) -> np.ndarray | None:
@@ -338,9 +488,10 @@ class EMShiftTracker:
         if not prev.lost:
             base = prev.em_center if prev.em_center is not None else prev.center
             c0 = base + (self.velocity_ if self.motion_prediction else 0.0)
-            st = self._track(frame_bgr, c0, prev.cov, prev.cov)
-            if self.refine == "palm" and st.score >= self.lost_threshold:
-                st = self._refine_palm(frame_bgr, st, prev.cov)
+            refining = self.refine == "palm" and self.ring_skin_ <= self.refine_max_ring_skin
+            self._refining = refining
+            st = (self._track_refined(frame_bgr, c0, prev.cov) if refining
+                  else self._track(frame_bgr, c0, prev.cov, prev.cov))
             if st.score < self.lost_threshold:
                 st.lost = True
                 st.center, st.cov = prev.center.copy(), prev.cov.copy()
@@ -356,18 +507,47 @@ class EMShiftTracker:
         self.state_ = st
         return st
 
+    def _track_refined(self, frame: np.ndarray, c0: np.ndarray, prev_cov: np.ndarray
+                       ) -> TrackState:
+        """EM then the palm refinement (`refine="palm"`), finishing (score, weight image) only
+        the state that is reported. EM only has to follow the motion here -- the refinement
+        places the result, and further iterations slide on down the forearm -- so it runs at
+        most `refine_max_iter` iterations; the refined state's histogram reuses EM's bin image
+        when that covers it (one feature pass per frame)."""
+        region, c, v, it, d2, r_last = self._track(
+            frame, c0, prev_cov, prev_cov, max_iter=min(self.max_iter, self.refine_max_iter),
+            finish=False)
+        # the gate (is EM still on the target?) uses the last iteration's histogram, one
+        # iteration behind the final state: the refined state is scored on its own below
+        if r_last is not None and bhattacharyya(self.model_, r_last) >= self.lost_threshold:
+            st = self._refine_palm(frame, region, c, v, it, prev_cov)
+            if st is not None:
+                return st
+        return self._finish(region, c, v, it, lost=False, frame=frame, d2=d2)
+
     def _track(self, frame: np.ndarray, center: np.ndarray, cov: np.ndarray,
-               frame_ref_cov: np.ndarray) -> TrackState:
-        """Steps 1-6 from (center, cov); the state is clamped against `frame_ref_cov`."""
+               frame_ref_cov: np.ndarray, max_iter: int | None = None, finish: bool = True):
+        """Steps 1-6 from (center, cov); the state is clamped against `frame_ref_cov`.
+        Returns the finished `TrackState`, or with `finish=False` the raw
+        (region, center, cov, iterations, d2, r) -- r the last iteration's normalised region
+        histogram, None when no iteration ran; d2 None and `region` possibly not covering the
+        final state when the iteration cap was reached -- for a caller that places the result
+        itself."""
         H, W = frame.shape[:2]
-        center = np.clip(np.asarray(center, np.float64), [0, 0], [W - 1, H - 1])
+        center = np.array([min(max(float(center[0]), 0.0), W - 1.0),
+                           min(max(float(center[1]), 0.0), H - 1.0)])
         k2 = self.kernel_sigmas ** 2
+        model = self.model_
+        step = self._step(cov)
         region = _Region(self.fx, frame, ellipse_box(center, cov, self.kernel_sigmas,
-                                                     frame.shape, margin=1.25))
+                                                     frame.shape, margin=self._region_margin),
+                         step)
         d2 = region.mahalanobis2(center, cov)
         inside = d2 < k2
         it = 0
-        for it in range(1, self.max_iter + 1):
+        r = None
+        n_iter = self.max_iter if max_iter is None else max_iter
+        for it in range(1, n_iter + 1):
             idx = np.flatnonzero(inside)
             if idx.size < 3:
                 break
@@ -375,9 +555,7 @@ class EMShiftTracker:
             kern = np.exp(np.float32(-0.5) * d2[idx]).astype(np.float64)
             r = np.bincount(b, kern, minlength=self.fx.n_bins)
             r /= r.sum()
-            wbin = np.zeros_like(r)
-            pos = r > 0
-            wbin[pos] = np.sqrt(self.model_[pos] / r[pos])
+            wbin = np.sqrt(np.divide(model, r, out=np.zeros_like(r), where=r > 0))
             q = wbin[b] * kern
             qs = q.sum()
             if qs <= 0:
@@ -389,14 +567,21 @@ class EMShiftTracker:
             qdx, qdy = q * dx, q * dy
             new_v = self.beta * np.array([[qdx @ dx, qdx @ dy], [qdx @ dy, qdy @ dy]])
             new_v = self._clamp_cov(new_v, frame_ref_cov)
-            new_c = np.clip(new_c, [0, 0], [W - 1, H - 1])
+            new_c = np.array([min(max(float(new_c[0]), 0.0), W - 1.0),
+                              min(max(float(new_c[1]), 0.0), H - 1.0)])
+            if not finish and it == n_iter:
+                # the last allowed iteration of a raw run: no convergence test to make, and the
+                # caller builds what it needs around the final state itself
+                center, cov, d2 = new_c, new_v, None
+                break
             shift = float(np.hypot(*(new_c - center)))
             area_ratio = float(np.sqrt(_det2(new_v) / _det2(cov)))
             box = ellipse_box(new_c, new_v, self.kernel_sigmas, frame.shape)
             same_region = region.contains(box, frame.shape)
             if not same_region:
                 region = _Region(self.fx, frame, ellipse_box(new_c, new_v, self.kernel_sigmas,
-                                                             frame.shape, margin=1.25))
+                                                             frame.shape,
+                                                             margin=self._region_margin), step)
             new_d2 = region.mahalanobis2(new_c, new_v)
             new_inside = new_d2 < k2
             center, cov, d2 = new_c, new_v, new_d2
@@ -410,84 +595,138 @@ class EMShiftTracker:
             inside = new_inside
             if shift < self.shift_tol and abs(area_ratio - 1.0) < self.area_tol:
                 break
+        if not finish:
+            return region, center, cov, it, d2, r
         return self._finish(region, center, cov, it, lost=False, frame=frame, d2=d2)
 
-    def _finish(self, region: _Region, center: np.ndarray, cov: np.ndarray, iterations: int,
-                lost: bool, frame: np.ndarray, d2: np.ndarray | None = None) -> TrackState:
-        """Score (Bhattacharyya) and the step-2 weight image of the final region."""
+    def _region_hist(self, region: _Region, center: np.ndarray, cov: np.ndarray,
+                     frame: np.ndarray, d2: np.ndarray | None = None):
+        """(region, d2, idx, r): the kernel-weighted histogram r of the state's region (a new
+        region when `region` does not cover the kernel's box), idx its pixels."""
         box = ellipse_box(center, cov, self.kernel_sigmas, frame.shape)
         if not region.contains(box, frame.shape):
-            region = _Region(self.fx, frame, box)
+            region = _Region(self.fx, frame, box, region.step)
             d2 = None
         if d2 is None:
             d2 = region.mahalanobis2(center, cov)
         idx = np.flatnonzero(d2 < self.kernel_sigmas ** 2)
-        b = region.bins[idx]
         kern = np.exp(np.float32(-0.5) * d2[idx]).astype(np.float64)
-        r = histogram(b, kern, self.fx.n_bins)
+        return region, d2, idx, histogram(region.bins[idx], kern, self.fx.n_bins)
+
+    def _finish(self, region: _Region, center: np.ndarray, cov: np.ndarray, iterations: int,
+                lost: bool, frame: np.ndarray, d2: np.ndarray | None = None) -> TrackState:
+        """Score (Bhattacharyya) and the step-2 weight image of the final region."""
+        region, d2, idx, r = self._region_hist(region, center, cov, frame, d2)
+        box = ellipse_box(center, cov, self.kernel_sigmas, frame.shape)
         score = bhattacharyya(self.model_, r)
-        wbin = np.zeros_like(r)
-        pos = r > 0
-        wbin[pos] = np.sqrt(self.model_[pos] / r[pos])
+        wbin = np.sqrt(np.divide(self.model_, r, out=np.zeros_like(r), where=r > 0))
         em_center = np.asarray(center, np.float64).copy()
-        if self.center_estimate == "weights" and idx.size:
+        seg_c = None
+        if self.center_estimate == "segment" and idx.size \
+                and self.segment_fpr_ <= self.segment_max_fpr:
+            seg_c = self._segment_center(region, center, cov, frame)
+            if seg_c is not None:
+                center = seg_c
+        if self.center_estimate in ("weights", "segment") and seg_c is None and idx.size:
             # centroid of the weight image inside the region (no kernel: the kernel-weighted
             # fixed point is the mode, biased toward the dense palm and away from fingers)
             sidx = idx
-            if self.segment_sigmas != self.kernel_sigmas:
+            if self.center_estimate == "weights" and self.segment_sigmas != self.kernel_sigmas:
                 sidx = np.flatnonzero(d2 < self.segment_sigmas ** 2)
-            sb = region.bins[sidx]
-            wi = ((wbin[sb] >= self.segment_threshold)
-                  | (self.hand_prob_[sb] >= self.segment_prob)).astype(np.float64)
+            # the per-pixel rule depends on the bin only: decide it per bin, look it up per pixel
+            seg_bin = ((wbin >= self.segment_threshold)
+                       | (self.hand_prob_ >= self.segment_prob)).astype(np.float64)
+            wi = seg_bin[region.bins[sidx]]
             ws = wi.sum()
             if ws > 0:
                 xs, ys = region.coords(sidx)
                 center = np.array([wi @ xs / ws, wi @ ys / ws])
-        rx0, ry0, rx1, ry1 = region.box
-        bx0, by0, bx1, by1 = box
-        sub = region.bins2d[by0 - ry0:by1 - ry0, bx0 - rx0:bx1 - rx0]
-        weights = wbin.astype(np.float32)[sub]
+        weights = region.full_res(wbin.astype(np.float32), box)
         return TrackState(center=np.asarray(center, np.float64).copy(),
                           cov=np.asarray(cov, np.float64).copy(), weights=weights, region=box,
                           iterations=int(iterations), score=score, lost=lost,
                           em_center=em_center)
 
-    def _refine_palm(self, frame: np.ndarray, st: TrackState, frame_ref: np.ndarray) -> TrackState:
-        """Re-centre on the hand part of the skin blob under the ellipse (palm = largest
-        inscribed circle, forearm cut at the wrist; `skin.hand_in_blob`). Skipped when skin
-        covers most of the surroundings (a skin-hued table), where blobs mean nothing."""
-        from demograsp.tracking.skin import hand_in_blob, skin_mask
-        box = ellipse_box(st.center, st.cov, self.kernel_sigmas, frame.shape, margin=2.0)
+    def _segment_center(self, region: _Region, center: np.ndarray, cov: np.ndarray,
+                        frame: np.ndarray) -> np.ndarray | None:
+        """Centroid of the hand segment around the EM state (`center_estimate="segment"`).
+
+        The truth a user wants is the centroid of the whole hand, fingers and thumb included;
+        they reach past the kernel's 2.5-sigma cut (on the studio hands a perfectly
+        classified segment cut there is still 1.3-2.8 px off), so the segment is looked for in
+        a wider window (`segment_sigmas`, 3.5) and bounded by connectivity instead: pixels
+        whose hand posterior P(hand | bin) (`hand_prob_`), averaged over their 3x3
+        neighbourhood, is at least `segment_pooled`, or whose own posterior is at least
+        `segment_prob`, in the 8-connected components that reach the ellipse's 1-sigma
+        core. Pooling separates skin from the skin-hued wood, whose grain scatters its pixels
+        over many bins (per pixel: 48-77 % of hand pixels at P >= 0.9 on the studio
+        recordings; pooled >= 0.7: 83-87 %, with 1-4 % of the background); connectivity
+        drops the wood's isolated skin-like streaks. None when nothing qualifies."""
+        box = ellipse_box(center, cov, self.segment_sigmas, frame.shape)
+        if not region.contains(box, frame.shape):
+            region = _Region(self.fx, frame, box, region.step)
+        bins, gx, gy = region.sub(box)
+        a, b, c = _inv2(cov)
+        dx = gx - np.float32(center[0])
+        dy = gy - np.float32(center[1])
+        d2 = (np.float32(a) * dx * dx)[None, :] + (np.float32(c) * dy * dy)[:, None] \
+            + np.multiply.outer(dy * np.float32(2 * b), dx)
+        seg = self._hand_segment(bins) & (d2 < self.segment_sigmas ** 2)
+        n, labels = cv2.connectedComponents(seg.astype(np.uint8), connectivity=8)
+        if n <= 1:
+            return None
+        hits = np.bincount(labels[(d2 < 1.0) & seg], minlength=n)
+        hits[0] = 0
+        if hits.max() <= 0:
+            return None
+        keep = hits > 0
+        ys, xs = np.nonzero(keep[labels])
+        return np.array([gx[xs].mean(), gy[ys].mean()], np.float64)
+
+    def _refine_palm(self, frame: np.ndarray, region: _Region, center: np.ndarray,
+                     cov: np.ndarray, iterations: int, frame_ref: np.ndarray
+                     ) -> TrackState | None:
+        """Re-centre on the hand part of the skin blob under the EM ellipse (center, cov)
+        (palm = largest inscribed circle, forearm cut at the wrist; `skin.hand_in_blob`).
+        None -- keep the EM state -- when skin covers most of the surroundings (a skin-hued
+        table), where blobs mean nothing, or no blob qualifies. `region` (EM's bin image) is
+        reused for the refined state's histogram when it covers it on the same grid."""
+        from demograsp.tracking.skin import hand_pixels_in_blob, skin_mask
+        box = ellipse_box(center, cov, self.kernel_sigmas, frame.shape, margin=2.0)
         x0, y0, x1, y1 = box
-        skin = skin_mask(frame[y0:y1, x0:x1])
+        # on the tracker's sampling grid (every step-th pixel for a large, near hand)
+        step = self._step(cov)
+        skin = skin_mask(subsample(frame, box, step))
         skin = cv2.morphologyEx(skin.astype(np.uint8), cv2.MORPH_OPEN,
                                 np.ones((3, 3), np.uint8))
-        if skin.mean() > self.max_skin_fraction:
-            return st
+        if cv2.countNonZero(skin) / skin.size > self.max_skin_fraction:
+            return None
         n, labels = cv2.connectedComponents(skin, connectivity=8)
         if n <= 1:
-            return st
-        local_c = st.center - np.array([x0, y0])
-        sub = _Region(None, None, (0, 0, x1 - x0, y1 - y0))
-        in2 = (sub.mahalanobis2(local_c, st.cov) < 4.0).reshape(labels.shape)
-        overlap = np.bincount(labels[in2].ravel(), minlength=n)[1:]
+            return None
+        local_c = (center - np.array([x0, y0])) / step
+        local_v = cov / step ** 2
+        # blob pixels inside the 2-sigma ellipse, looked for in that ellipse's box only
+        b2 = ellipse_box(local_c, local_v, 2.0, labels.shape)
+        sub = _Region(None, None, b2)
+        in2 = (sub.mahalanobis2(local_c, local_v) < 4.0).reshape(b2[3] - b2[1], b2[2] - b2[0])
+        overlap = np.bincount(labels[b2[1]:b2[3], b2[0]:b2[2]][in2], minlength=n)[1:]
         if overlap.max() <= 0:
-            return st
+            return None
         blob = labels == int(np.argmax(overlap)) + 1
-        found = hand_in_blob(blob)
+        found = hand_pixels_in_blob(blob)
         if found is None:
-            return st
-        hand, _ = found
-        try:
-            c, v = mask_moments(hand)
-        except ValueError:
-            return st
-        c = c + np.array([x0, y0])
-        v = self._clamp_cov(v, frame_ref)
-        out = self._finish(_Region(self.fx, frame, ellipse_box(c, v, self.kernel_sigmas,
-                                                                 frame.shape)),
-                           c, v, st.iterations, lost=False, frame=frame)
-        return out
+            return None
+        if found[0].size < 3:
+            return None
+        c, v = _fast_moments(found[0], found[1])
+        c = c * step + np.array([x0, y0])
+        v = self._clamp_cov(v * step ** 2, frame_ref)
+        step = self._step(v)
+        fbox = ellipse_box(c, v, self.kernel_sigmas, frame.shape)
+        if region.step != step or not region.contains(fbox, frame.shape):
+            region = _Region(self.fx, frame, fbox, step)
+        return self._finish(region, c, v, iterations, lost=False, frame=frame)
 
     # ------------------------------------------------------------------ re-acquisition
     def _search(self, frame: np.ndarray, prev: TrackState) -> TrackState:
@@ -556,21 +795,37 @@ class EMShiftTracker:
             dens[max(iy - ry, 0):iy + ry + 1, max(ix - rx, 0):ix + rx + 1] = 0
         return out
 
+    def _step(self, cov: np.ndarray) -> int:
+        """Pixel sampling step: the kernel's ellipse (pi k^2 sqrt(det V) pixels) sampled with
+        about `pixel_budget` pixels at most (`refine_pixel_budget` while the palm refinement
+        places the result and EM only follows the motion), so a near, large hand costs what
+        a small one does; 1 (every pixel) for targets within budget."""
+        budget = self.pixel_budget
+        if self._refining and self.refine_pixel_budget:
+            budget = min(budget, self.refine_pixel_budget) if budget else self.refine_pixel_budget
+        if not budget:
+            return 1
+        n = np.pi * self.kernel_sigmas ** 2 * np.sqrt(max(_det2(cov), 1e-12))
+        return max(1, int(np.ceil(np.sqrt(n / budget) - 1e-9)))
+
     # ------------------------------------------------------------------ guards
     def _sane_cov(self, cov: np.ndarray) -> np.ndarray:
-        cov = 0.5 * (cov + cov.T)
-        l1, l2, v = _eig2(cov)
+        """Symmetrised, eigenvalues clamped to min sigma and max aspect (scalar closed form)."""
+        (xx, xy), (yx, yy) = cov.tolist() if isinstance(cov, np.ndarray) else cov
+        l1, l2, vx, vy = _eig2f(0.5 * (xx + xx), 0.5 * (xy + yx), 0.5 * (yy + yy))
         l2 = max(l2, self.min_sigma ** 2)
         l1 = max(l1, self.min_sigma ** 2, l2 / self.max_aspect ** 2)
-        vv = np.outer(v, v)
-        return l2 * vv + l1 * (np.eye(2) - vv)
+        # l2 v v^T + l1 (I - v v^T), element by element
+        vxx, vxy, vyy = vx * vx, vx * vy, vy * vy
+        oxy = l2 * vxy + l1 * (0.0 - vxy)
+        return np.array([[l2 * vxx + l1 * (1.0 - vxx), oxy], [oxy, l2 * vyy + l1 * (1.0 - vyy)]])
 
     def _clamp_cov(self, cov: np.ndarray, frame_ref: np.ndarray) -> np.ndarray:
         """Guard collapse and blow-up: min sigma, max aspect, area vs the initial ellipse and
         vs the previous frame's."""
         cov = self._sane_cov(cov)
-        area = float(np.sqrt(_det2(cov)))
-        prev_area = float(np.sqrt(_det2(frame_ref)))
+        area = math.sqrt(_det2(cov))
+        prev_area = math.sqrt(_det2(frame_ref))
         lo = max(self.scale_range[0] * self.ref_area_, prev_area / self.max_frame_growth)
         hi = min(self.scale_range[1] * self.ref_area_, prev_area * self.max_frame_growth)
         if lo > hi:

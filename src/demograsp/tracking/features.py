@@ -13,8 +13,9 @@ of colour+texture against the hand-mask centroid):
 - 256 -> 8 fold: `orient` (uniform codes binned by the direction of their edge, plus
   dark spot, flat, line end, non-uniform) is the default. With the tolerant codes below it
   beat `riu2` (rotation-invariant uniform, Ojala 2002, folded 10 -> 8) and `msb` (top 3 bits)
-  on the studio: median error 1.3 / 3.2 / 3.3 px on the tan / light / medium-skin recordings
-  against riu2's 5.5 / 3.7 / 3.8 and msb's 17.8 / 3.6 / 3.0 (bench_tracking.py, Dec 2026). Wood grain runs one way, so its
+  on the studio: median error 1.3 / 1.2 / 2.2 px on the tan / light / medium-skin recordings
+  against riu2's 5.6 / 1.8 / 1.9 and msb's 17.4 / 1.3 / 2.8 (bench_tracking.py, Dec 2026,
+  segment centre; procedural wood 1.5 / riu2 1.3 / msb 2.6). Wood grain runs one way, so its
   edge codes pile into one direction bin; the hand's edges spread over all four.
 - the tracker computes the Fig. 3 code on a lightly smoothed grey image (3x3 Gaussian,
   sigma 0.8) with a tolerance a = 3 (bit set when neighbour >= centre - a, the noise-robust
@@ -40,12 +41,14 @@ LBP_OFFSETS: tuple[tuple[int, int], ...] = (
     (-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
 
 
-def lbp_codes(gray: np.ndarray, tolerance: int = 0) -> np.ndarray:
+def lbp_codes(gray: np.ndarray, tolerance: int = 0, step: int = 1) -> np.ndarray:
     """8-neighbour LBP code (uint8) of every interior pixel of `gray` (H, W) -> (H-2, W-2).
 
     Pass a crop with a 1-pixel margin around the pixels you need codes for. `tolerance` a > 0
     sets a bit when neighbour >= centre - a (Heikkilae & Pietikaeinen's noise-robust LBP for
-    moving-object detection, the paper's ref. [26]); a = 0 is exactly Fig. 3.
+    moving-object detection, the paper's ref. [26]); a = 0 is exactly Fig. 3. `step` > 1
+    gives the codes of every step-th interior pixel only (rows and columns 1, 1 + step, ...),
+    still against their immediate neighbours: the same code, on a sparser grid.
     """
     g = np.asarray(gray)
     if g.ndim != 2 or g.shape[0] < 3 or g.shape[1] < 3:
@@ -53,12 +56,13 @@ def lbp_codes(gray: np.ndarray, tolerance: int = 0) -> np.ndarray:
     h, w = g.shape
     if tolerance:
         g = g.astype(np.int16)
-    c = g[1:h - 1, 1:w - 1]
+    st = max(int(step), 1)
+    c = g[1:h - 1:st, 1:w - 1:st]
     if tolerance:
         c = c - np.int16(tolerance)
     code = np.zeros(c.shape, np.uint8)
     for bit, (dy, dx) in enumerate(LBP_OFFSETS):
-        nb = g[1 + dy:h - 1 + dy, 1 + dx:w - 1 + dx]
+        nb = g[1 + dy:h - 1 + dy:st, 1 + dx:w - 1 + dx:st]
         code |= (nb >= c).astype(np.uint8) << np.uint8(bit)
     return code
 
@@ -177,14 +181,17 @@ class FeatureExtractor:
         self.lbp_smoothing = float(lbp_smoothing)
         self.lbp_tolerance = int(lbp_tolerance)
 
-    def bin_image(self, frame_bgr: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    def bin_image(self, frame_bgr: np.ndarray, box: tuple[int, int, int, int],
+                  step: int = 1) -> np.ndarray:
         """Bin index of every pixel of `box` = (x0, y0, x1, y1) (clipped to the frame by the caller).
 
         LBP needs one pixel around the box; at the frame border the edge pixels are replicated.
+        `step` > 1 samples every step-th pixel of the box (rows y0, y0 + step, ...; same for
+        columns): a large target's histogram from a fraction of its pixels.
         """
         x0, y0, x1, y1 = box
-        crop = frame_bgr[y0:y1, x0:x1]
-        hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
+        st = max(int(step), 1)
+        hsv = cv2.cvtColor(subsample(frame_bgr, box, st), cv2.COLOR_BGR2HSV)
         idx = self._hs_lut[(hsv[..., 0].astype(np.intp) << 8) | hsv[..., 1]]
         if not self.texture:
             return idx
@@ -197,13 +204,30 @@ class FeatureExtractor:
                                       cv2.BORDER_REPLICATE)
         if self.lbp_smoothing > 0:
             gray = cv2.GaussianBlur(gray, (3, 3), self.lbp_smoothing)
-        codes = lbp_codes(gray, self.lbp_tolerance)
+        codes = lbp_codes(gray, self.lbp_tolerance, st)
         return idx + self._lbp_lut[codes]
 
     def frame_bins(self, frame_bgr: np.ndarray) -> np.ndarray:
         """Bin index of the whole frame (used only for re-acquisition and figures)."""
         H, W = frame_bgr.shape[:2]
         return self.bin_image(frame_bgr, (0, 0, W, H))
+
+
+def subsample(image: np.ndarray, box: tuple[int, int, int, int], step: int = 1) -> np.ndarray:
+    """image[y0:y1:step, x0:x1:step] as a contiguous array. For step > 1 OpenCV's nearest-
+    neighbour resize picks exactly these pixels when the crop is a whole number of steps wide
+    and high (source index = destination index x step), about twice as fast as numpy's strided
+    copy of 3-byte pixels; near the image's right or bottom edge, where the crop cannot be
+    extended to whole steps, numpy's copy is used."""
+    x0, y0, x1, y1 = box
+    st = max(int(step), 1)
+    if st == 1:
+        return image[y0:y1, x0:x1]
+    nx, ny = -(-(x1 - x0) // st), -(-(y1 - y0) // st)
+    ex, ey = x0 + nx * st, y0 + ny * st
+    if ex <= image.shape[1] and ey <= image.shape[0]:
+        return cv2.resize(image[y0:ey, x0:ex], (nx, ny), interpolation=cv2.INTER_NEAREST)
+    return np.ascontiguousarray(image[y0:y1:st, x0:x1:st])
 
 
 def histogram(bins: np.ndarray, weights: np.ndarray | None, n_bins: int) -> np.ndarray:

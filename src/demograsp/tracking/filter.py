@@ -10,6 +10,15 @@ particle is a state (x, y, z, vx, vy, vz) in the LEFT camera frame (metres, m/s)
   (Bhattacharyya coefficient, 0..1). A lost view contributes nothing, so the filter goes on
   with the other view's ray (2 constraints) and the motion model along the ray;
   a Student-t likelihood keeps one wild centre from wiping out the particle set;
+- proposal (`proposal="optimal"`, the default): with both views present, each particle's
+  motion noise is drawn given the measurement -- from p(x_t | x_{t-1}, z_t) for the
+  triangulated point z_t with its covariance from the pixel noise (linear-Gaussian in
+  position: Doucet, Godsill & Andrieu 2000) -- and weighted by p(z_t | x_{t-1}). With the
+  prior proposal ("prior") a sharp measurement starves the cloud: measured on the studio
+  recordings with dense stereo, the forward filter lagged fast reaches by up to 5 cm and
+  ended worse than the raw points (1.26 vs 0.78 cm after a constant offset, box seed 1);
+  with the optimal proposal it follows them (0.76 cm). A jump beyond `reinit_px` still
+  restarts the filter; one view alone uses the prior proposal;
 - resampling: systematic, only when the effective sample size falls below a fraction of N,
   followed by roughening (Gordon, Salmond & Smith 1993: jitter of K * range * N^(-1/d)) so the
   set never collapses onto one point;
@@ -57,7 +66,11 @@ class ParticleFilter3D:
     freedom of the Student-t likelihood (inf = Gaussian); `reinit_px` = when even the best
     particle is this far (px, both views present) the filter restarts at the triangulated point;
     `confidence_scale` = the particle spread (m) at which the spread term of the confidence
-    halves; `seed` = seed or Generator for every random draw.
+    halves; `proposal` = "optimal" (motion noise drawn given the triangulated measurement,
+    see the module docstring) or "prior" (plain SIR); `seed` = seed or Generator for every
+    random draw; `score_power` = each view's score is raised to this power before it weights
+    that view's squared error (the confidence keeps the plain scores): >1 trusts a view whose
+    histogram match dropped much less than a well-tracked one.
     """
 
     def __init__(self, camera: StereoCamera, n_particles: int = 1500, pixel_sigma: float = 2.0,
@@ -66,8 +79,8 @@ class ParticleFilter3D:
                  resample_threshold: float = 0.5, student_nu: float = 4.0,
                  reinit_px: float = 40.0, min_score: float = 0.05, velocity_tau: float = 1.0,
                  coast_accel_sigma: float = 2.0, coast_tau: float = 0.3,
-                 confidence_scale: float = 0.05,
-                 seed: int | np.random.Generator | None = 0) -> None:
+                 confidence_scale: float = 0.05, proposal: str = "optimal",
+                 seed: int | np.random.Generator | None = 0, score_power: float = 1.0) -> None:
         self.camera = camera
         self.n = int(n_particles)
         self.pixel_sigma = float(pixel_sigma)
@@ -80,10 +93,15 @@ class ParticleFilter3D:
         self.student_nu = float(student_nu)
         self.reinit_px = float(reinit_px)
         self.min_score = float(min_score)
+        self.score_power = float(score_power)
         self.velocity_tau = float(velocity_tau)
         self.coast_accel_sigma = float(coast_accel_sigma)
         self.coast_tau = float(coast_tau)
         self.confidence_scale = float(confidence_scale)
+        if proposal not in ("prior", "optimal"):
+            raise ValueError(f"proposal must be 'prior' or 'optimal', not {proposal!r}")
+        self.proposal = proposal
+        self._pending: tuple[float, float] | None = None   # (dt, accel sigma) not yet drawn
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.particles = np.zeros((self.n, 6))
         self.logw = np.full(self.n, -np.log(self.n))
@@ -108,6 +126,7 @@ class ParticleFilter3D:
         self.particles[:, 3:] = v + self.rng.normal(0.0, 0.1, (self.n, 3))
         self.logw[:] = -np.log(self.n)
         self.initialised = True
+        self._pending = None
 
     def init_ray(self, uv: np.ndarray, view: str = "left",
                  depth_range: tuple[float, float] = (0.4, 2.0)) -> None:
@@ -136,9 +155,80 @@ class ParticleFilter3D:
         dt = self.dt if dt is None else float(dt)
         sa = self.coast_accel_sigma if coast else self.accel_sigma
         tau = self.coast_tau if coast else self.velocity_tau
+        self._draw_pending()
+        if self.proposal == "optimal" and not coast:
+            # deterministic part now; the noise is drawn in `update`, given the measurement
+            self.particles[:, :3] += self.particles[:, 3:] * dt
+            self.particles[:, 3:] *= _decay(dt, tau)
+            self._pending = (dt, sa)
+            return
         a = self.rng.normal(0.0, sa, (self.n, 3))
         self.particles[:, :3] += self.particles[:, 3:] * dt + 0.5 * a * dt * dt
         self.particles[:, 3:] = self.particles[:, 3:] * _decay(dt, tau) + a * dt
+
+    def _draw_pending(self) -> None:
+        """Add the motion noise a deferred (optimal-proposal) prediction has not drawn yet."""
+        if self._pending is None:
+            return
+        dt, sa = self._pending
+        self._pending = None
+        a = self.rng.normal(0.0, sa, (self.n, 3))
+        self.particles[:, :3] += 0.5 * a * dt * dt
+        self.particles[:, 3:] += a * dt
+
+    def _triangulate_cov(self, uv_l: np.ndarray, uv_r: np.ndarray, var_l: float, var_r: float
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Triangulated point (left frame) of two undistorted pixels and its 3x3 covariance
+        from the pixel variances (numerical Jacobian of the linear triangulation)."""
+        import cv2
+
+        def tri(a: np.ndarray) -> np.ndarray:
+            X = cv2.triangulatePoints(self.camera.P1, self.camera.P2, a[:, :2].T, a[:, 2:].T)
+            return (X[:3] / X[3]).T
+
+        u = np.r_[uv_l, uv_r]
+        eps = 0.05
+        pts = tri(np.vstack([u, u + eps * np.eye(4), u - eps * np.eye(4)]))
+        J = (pts[1:5] - pts[5:9]).T / (2 * eps)               # (3, 4)
+        Rm = (J * np.array([var_l, var_l, var_r, var_r])) @ J.T
+        return pts[0], Rm
+
+    def _optimal_step(self, uv_l: np.ndarray, uv_r: np.ndarray, s_l: float, s_r: float
+                      ) -> bool:
+        """Draw the deferred motion noise from p(x_t | x_{t-1}, z_t) for the triangulated
+        measurement z (linear-Gaussian in position: the optimal proposal, Doucet et al. 2000),
+        and weight each particle by p(z_t | x_{t-1}) (Student-t on its Mahalanobis distance).
+        Why: a sharp measurement (dense stereo gives the depth to a few mm) starves a prior
+        proposal -- few particles land where the likelihood is -- so the cloud lags fast
+        reaches; here every particle moves to where measurement and motion agree. False when
+        the triangulation is unusable (the caller falls back to the prior proposal)."""
+        dt, sa = self._pending  # type: ignore[misc]
+        z, Rm = self._triangulate_cov(uv_l, uv_r, self.pixel_sigma ** 2 / s_l,
+                                      self.pixel_sigma ** 2 / s_r)
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(Rm)) and z[2] > 0.05):
+            return False
+        self._pending = None
+        q = sa * sa
+        Q = np.zeros((6, 6))
+        Q[:3, :3] = np.eye(3) * (0.25 * dt ** 4 * q)
+        Q[:3, 3:] = Q[3:, :3] = np.eye(3) * (0.5 * dt ** 3 * q)
+        Q[3:, 3:] = np.eye(3) * (dt * dt * q)
+        S = Q[:3, :3] + Rm
+        S_inv = np.linalg.inv(S)
+        K = Q[:, :3] @ S_inv                                  # (6, 3)
+        cov = Q - K @ Q[:3, :]
+        evals, evecs = np.linalg.eigh(0.5 * (cov + cov.T))
+        L = evecs * np.sqrt(np.maximum(evals, 0.0))
+        innov = z - self.particles[:, :3]
+        d2 = np.einsum("ni,ij,nj->n", innov, S_inv, innov)
+        self.particles += innov @ K.T + self.rng.standard_normal((self.n, 6)) @ L.T
+        if np.isfinite(self.student_nu):
+            ll = -0.5 * (self.student_nu + 3.0) * np.log1p(d2 / self.student_nu)
+        else:
+            ll = -0.5 * d2
+        ll[self.particles[:, 2] <= 0.05] = -np.inf
+        self.logw = self.logw + ll
+        return True
 
     def _log_like(self, uv_l: np.ndarray | None, uv_r: np.ndarray | None, s_l: float,
                   s_r: float) -> tuple[np.ndarray, np.ndarray]:
@@ -166,15 +256,39 @@ class ParticleFilter3D:
         NaN = that view lost), resample when needed, return the estimate."""
         uv_l = self._clean(uv_left, score_left, "left")
         uv_r = self._clean(uv_right, score_right, "right")
-        s_l = float(np.clip(score_left, self.min_score, 1.0)) if uv_l is not None else 0.0
-        s_r = float(np.clip(score_right, self.min_score, 1.0)) if uv_r is not None else 0.0
+        c_l = float(np.clip(score_left, self.min_score, 1.0)) if uv_l is not None else 0.0
+        c_r = float(np.clip(score_right, self.min_score, 1.0)) if uv_r is not None else 0.0
+        p = self.score_power
+        s_l = float(np.clip(float(score_left) ** p, self.min_score, 1.0)) if uv_l is not None \
+            else 0.0
+        s_r = float(np.clip(float(score_right) ** p, self.min_score, 1.0)) if uv_r is not None \
+            else 0.0
         reinit = False
         if not self.initialised:
             if uv_l is None and uv_r is None:
                 raise RuntimeError("the filter needs at least one view to start")
             self._start(uv_l, uv_r)
             reinit = True
-        if uv_l is not None or uv_r is not None:
+        moved = False
+        if self._pending is not None:
+            if not reinit and uv_l is not None and uv_r is not None:
+                _ll, err0 = self._log_like(uv_l, uv_r, s_l, s_r)
+                if np.min(err0) <= self.reinit_px:   # a jump restarts below, as before
+                    moved = self._optimal_step(uv_l, uv_r, s_l, s_r)
+            self._draw_pending()
+        if moved:
+            _ll, err = self._log_like(uv_l, uv_r, s_l, s_r)
+            if np.min(err) > self.reinit_px:
+                self._start(uv_l, uv_r)
+                ll, err = self._log_like(uv_l, uv_r, s_l, s_r)
+                self.logw = self.logw + ll
+                reinit = True
+            m = np.max(self.logw)
+            if not np.isfinite(m):
+                self.logw = np.full(self.n, -np.log(self.n))
+            else:
+                self.logw -= m + np.log(np.sum(np.exp(self.logw - m)))
+        elif uv_l is not None or uv_r is not None:
             ll, err = self._log_like(uv_l, uv_r, s_l, s_r)
             if uv_l is not None and uv_r is not None and np.min(err) > self.reinit_px:
                 # the cloud has lost the hand (or the hand jumped): restart at the measurement
@@ -189,7 +303,7 @@ class ParticleFilter3D:
                 self.logw -= m + np.log(np.sum(np.exp(self.logw - m)))
         w = np.exp(self.logw)
         ess = 1.0 / float(np.sum(w * w)) / self.n
-        est = self._estimate(w, ess, uv_l, uv_r, s_l, s_r, reinit)
+        est = self._estimate(w, ess, uv_l, uv_r, c_l, c_r, reinit)
         if ess < self.resample_threshold:
             self._resample(w)
         self.last = est
@@ -238,6 +352,7 @@ class ParticleFilter3D:
         self.particles[:, 3:] = self.rng.normal(0.0, 0.1, (self.n, 3))
         self.logw[:] = -np.log(self.n)
         self.initialised = True
+        self._pending = None
 
     def _estimate(self, w: np.ndarray, ess: float, uv_l, uv_r, s_l: float, s_r: float,
                   reinit: bool) -> FilterEstimate:

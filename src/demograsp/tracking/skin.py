@@ -44,6 +44,7 @@ class HandDetection:
     mask: np.ndarray
     score: float
     palm_radius: float = 0.0
+    palm_center: np.ndarray | None = None   # centre of the largest inscribed circle (x, y)
 
 
 def _clean(mask: np.ndarray, size: int) -> np.ndarray:
@@ -112,7 +113,21 @@ def find_hand(frames_bgr: list[np.ndarray] | np.ndarray, min_area_frac: float = 
     hand, r = found
     center, cov = mask_moments(hand)
     return HandDetection(center=center, cov=cov, mask=hand, score=float(score[lab - 1]),
-                         palm_radius=r)
+                         palm_radius=r, palm_center=palm_centre(hand))
+
+
+def palm_centre(hand: np.ndarray) -> np.ndarray | None:
+    """(x, y) of the hand mask's largest inscribed circle (distance-transform maximum): the
+    palm's centre, which a joint-annotated data set (STB's "palm centre") means, where the
+    mask's centroid is pulled toward the fingers."""
+    ys, xs = np.nonzero(hand)
+    if xs.size == 0:
+        return None
+    x0, y0 = int(xs.min()), int(ys.min())
+    crop = hand[y0:int(ys.max()) + 1, x0:int(xs.max()) + 1].astype(np.uint8)
+    dt = cv2.distanceTransform(np.pad(crop, 1), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    py, px = np.unravel_index(int(np.argmax(dt)), dt.shape)
+    return np.array([px + x0, py + y0], np.float64)
 
 
 def hand_in_blob(blob: np.ndarray, hand_radii: float = 2.3, wrist_radii: float = 1.1,
@@ -123,44 +138,76 @@ def hand_in_blob(blob: np.ndarray, hand_radii: float = 2.3, wrist_radii: float =
     image border (the forearm). The palm centre is the distance-transform maximum (largest
     inscribed circle), preferring the blob's end away from the border -- or, given `near`,
     points within about `near_sigma` px of it. Returns (hand mask, palm radius) or None."""
-    H, W = blob.shape
-    ys, xs = np.nonzero(blob)
-    if xs.size < 3:
+    found = hand_pixels_in_blob(blob, hand_radii, wrist_radii, near, near_sigma)
+    if found is None:
         return None
-    x, y = int(xs.min()), int(ys.min())
-    w, h = int(xs.max()) - x + 1, int(ys.max()) - y + 1
-    crop = blob[y:y + h, x:x + w].astype(np.uint8)
-    dt = cv2.distanceTransform(np.pad(crop, 1), cv2.DIST_L2, 5)[1:-1, 1:-1]
-    border = np.zeros((H, W), bool)
-    border[[0, -1], :] = True
-    border[:, [0, -1]] = True
-    touch = blob & border
-    yy, xx = np.mgrid[y:y + h, x:x + w]
-    pref = dt.copy()
+    xs, ys, r = found
+    full = np.zeros(blob.shape, bool)
+    full[ys, xs] = True
+    return full, r
+
+
+def hand_pixels_in_blob(blob: np.ndarray, hand_radii: float = 2.3, wrist_radii: float = 1.1,
+                        near: np.ndarray | None = None, near_sigma: float | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """`hand_in_blob` as pixel lists: (xs, ys, palm radius) of the hand's pixels in row-major
+    order (the order of `np.nonzero` on the mask), or None.
+
+    The tracker's palm refinement runs this every frame, so the work is done on the blob's
+    pixels only (not on its bounding box) and with OpenCV where it does the same thing: the
+    preference weights are evaluated where the distance transform is non-zero (elsewhere the
+    preference is 0 and never the maximum), and the largest distance to the arm's entry point
+    over the box -- the normaliser -- is at one of the box's corners. Same result as the
+    box-wide computation (tests/test_tracking_skin.py)."""
+    H, W = blob.shape
+    b8 = np.ascontiguousarray(blob, dtype=bool).view(np.uint8)
+    if cv2.countNonZero(b8) < 3:
+        return None
+    x, y, w, h = cv2.boundingRect(b8)
+    crop = b8[y:y + h, x:x + w]
+    dt = cv2.distanceTransform(cv2.copyMakeBorder(crop, 1, 1, 1, 1, cv2.BORDER_CONSTANT,
+                                                  value=0), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    pts = cv2.findNonZero(crop).reshape(-1, 2)     # (x, y) in row-major order, like nonzero
+    ix, iy = pts[:, 0], pts[:, 1]
+    px_all, py_all = ix + x, iy + y                 # blob pixels in the image's coordinates
+    pref = dt[iy, ix]
+    # blob pixels on the image border (where the arm enters), without a full-size border image
     entry = None
-    if touch.any():
-        ty, tx = np.nonzero(touch)
-        entry = np.array([tx.mean(), ty.mean()])
-        far = np.hypot(xx - entry[0], yy - entry[1])
-        pref = pref * (0.5 + far / max(float(far.max()), 1.0))
+    if x == 0 or y == 0 or x + w == W or y + h == H:
+        ex = [np.nonzero(b8[0])[0], np.nonzero(b8[-1])[0]]
+        ey = [np.nonzero(b8[1:-1, 0])[0] + 1, np.nonzero(b8[1:-1, -1])[0] + 1]
+        tx = np.concatenate([ex[0], ex[1], np.zeros(len(ey[0])), np.full(len(ey[1]), W - 1)])
+        ty = np.concatenate([np.zeros(len(ex[0])), np.full(len(ex[1]), H - 1), ey[0], ey[1]])
+        if tx.size:
+            entry = np.array([tx.mean(), ty.mean()])
+    if entry is not None:
+        cx = np.array([x, x + w - 1, x, x + w - 1]) - entry[0]
+        cy = np.array([y, y, y + h - 1, y + h - 1]) - entry[1]
+        far_max = float(np.sqrt(cx * cx + cy * cy).max())
+        fx, fy = px_all - entry[0], py_all - entry[1]
+        far = np.sqrt(fx * fx + fy * fy)
+        pref = pref * (0.5 + far / max(far_max, 1.0))
     if near is not None and near_sigma:
-        pref = pref * np.exp(-0.5 * ((xx - near[0]) ** 2 + (yy - near[1]) ** 2) / near_sigma ** 2)
-    py, px = np.unravel_index(int(np.argmax(pref)), pref.shape)
+        pref = pref * np.exp(-0.5 * ((px_all - near[0]) ** 2 + (py_all - near[1]) ** 2)
+                             / near_sigma ** 2)
+    k = int(np.argmax(pref))
+    if pref[k] > 0:
+        px, py = int(ix[k]), int(iy[k])
+    else:                   # all-zero preference: the box-wide argmax is the box's corner
+        px, py = 0, 0
     r = float(dt[py, px])
     if r < 1.0:
         return None
     palm = np.array([px + x, py + y], np.float64)
-    hand = blob[y:y + h, x:x + w] & ((xx - palm[0]) ** 2 + (yy - palm[1]) ** 2
-                                     <= (hand_radii * r) ** 2)
+    dx, dy = px_all - palm[0], py_all - palm[1]
+    sel = dx * dx + dy * dy <= (hand_radii * r) ** 2
     if entry is not None and np.hypot(*(entry - palm)) > wrist_radii * r:
         # cut the forearm: nothing beyond the wrist on the side where the arm enters
         u = (entry - palm) / np.hypot(*(entry - palm))
-        hand &= (xx - palm[0]) * u[0] + (yy - palm[1]) * u[1] <= wrist_radii * r
-    if hand.sum() < 3:
+        sel &= dx * u[0] + dy * u[1] <= wrist_radii * r
+    if np.count_nonzero(sel) < 3:
         return None
-    full = np.zeros((H, W), bool)
-    full[y:y + h, x:x + w] = hand
-    return full, r
+    return px_all[sel], py_all[sel], r
 
 
 def hand_from_motion(motion: np.ndarray, frame_bgr: np.ndarray | None = None,

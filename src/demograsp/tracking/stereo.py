@@ -11,8 +11,16 @@ correspondence. SPEC §3: one 3D point per frame in metres in the robot frame, w
   jumped to the face or to clutter) and, after a couple of frames, re-seeded by searching the
   good view's hand region along the epipolar line (`match_region`, `epipolar_box`);
   `ParticleFilter3D` turns the centres into a 3D point and a confidence; when both views stay
-  lost the skin initialisation runs again. Pairing: the two centres (default, the paper's) or
-  the left centre with its NCC match in the right image (`correspondence="match"`).
+  lost the skin initialisation runs again. Pairing: the two centres (default, the paper's),
+  the left centre with its NCC match in the right image (`correspondence="match"`), or
+  dense stereo (`correspondence="dense"`, studio recordings): StereoSGBM disparities over the
+  left tracker's region give every pixel a 3D point, and a weighted 3D mean shift
+  (`hand_centroid_3d`, weights = the tracker's step-2 weights) gives the visible hand's
+  centre, whose projections into both views feed the filter. Measured on studio recordings
+  (benchmarks/bench_stereo.py): two centroids of two segmentations were off by ~2 px of
+  disparity with 2 px noise (4-6 cm depth RMSE at 1 m), the NCC shift by 2.8 px of bias
+  and 0.8 px noise; dense points with the true hand mask gave the visible surface's centre
+  to 0.6-0.8 cm. Needs a rectified pair (`is_rectified`; otherwise "match" is used).
 - Whole studio recordings (measured on the bundled 320x240 recordings; before: 10-58 cm 3D
   RMSE, the track sat on the table or on the face with high scores and nothing flagged):
   `workspace` (robot-frame box over the table, below the face) rejects
@@ -29,10 +37,15 @@ correspondence. SPEC §3: one 3D point per frame in metres in the robot frame, w
   the data, RTS backward smoothing since the future is known offline); `HandTrack.write_csv`
   gives `frame,t,x,y,z,confidence,lost_left,lost_right,lx,ly,rx,ry` (robot frame, metres).
 
-The point tracked is the centre of the visible hand blob in each image, not the palm centre:
+The point tracked is the centre of the visible hand (blob or surface), not the palm centre:
 on studio recordings the two differ by a few cm, depending on the hand's pose (benchmark:
 benchmarks/bench_stereo.py). `estimate_offset` / `HandTrack.with_offset` measure and apply a
-constant offset where one is wanted; nothing is applied by default.
+constant offset where one is wanted; `track_recording` applies the recording's
+`palm_offset_left` hint. What remains after a constant offset is mostly pose: with each
+recording's own constant offset the dense track is at 0.8-0.9 cm on box and book
+recordings, with one offset measured on other recordings 1.2-1.9 cm (the demonstrator's
+rest pose differs between recordings); an offset predicted from the dense cloud's shape
+(principal axes) did not generalise across recordings (worse than the constant).
 """
 
 from __future__ import annotations
@@ -180,6 +193,153 @@ def epipolar_box(camera: StereoCamera, uv: np.ndarray, view: str,
             float(pix[:, 0].max() + margin), float(pix[:, 1].max() + margin))
 
 
+def is_rectified(camera: StereoCamera, tol: float = 1e-6) -> bool:
+    """Is the pair already row-aligned (R = I, T along x, no distortion, K1 = K2)? Then a
+    left pixel's match lies on the same row of the right image and dense block matching can
+    run on the images as they are."""
+    T = np.asarray(camera.T, float).ravel()
+    return bool(np.allclose(camera.R, np.eye(3), atol=tol)
+                and abs(T[1]) <= tol * max(abs(T[0]), 1.0)
+                and abs(T[2]) <= tol * max(abs(T[0]), 1.0)
+                and np.allclose(camera.D1, 0.0, atol=tol) and np.allclose(camera.D2, 0.0, atol=tol)
+                and np.allclose(camera.K1, camera.K2, atol=1e-6 * float(camera.K1[0, 0])))
+
+
+# OpenCV semi-global matching variant for `dense_hand_points`: "3way" (about a third faster
+# than the 5-direction "sgbm" on a hand region, one thread) or "sgbm"
+SGBM_MODE = "3way"
+
+
+def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: TrackState,
+                      camera: StereoCamera, disparity_guess: float,
+                      search: int | None = None, block: int | None = None,
+                      n_sigma: float = 2.5, step: int | None = None,
+                      mode: str | None = None, gain: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """3D points (left camera frame, m) of every pixel of the tracked region with a dense
+    disparity, and each one's step-2 tracker weight.
+
+    Why: two centroids of two segmentations, or one region's NCC shift, give the hand's depth
+    only to a pixel or two of disparity (2-4 cm at 1 m); semi-global block matching
+    (OpenCV StereoSGBM) over the tracker's region gives every hand pixel its own disparity,
+    and the 3D mean of the hand's pixels is a point that corresponds in both views by
+    construction. The pair must be rectified (`is_rectified`); disparities are searched within
+    +-`search` px (default 16 px at 640 wide) of `disparity_guess` (left x - right x). Every
+    `step`-th pixel in x and y gives a point (default 2 from 480 px wide, else 1: the mean
+    hardly changes and the points cost 4x less). `gain` (H, W) multiplies each pixel's weight
+    (e.g. `background_gain`: pixels that still show the scene as it was before the hand came
+    count little)."""
+    import cv2
+
+    H, W = left_gray.shape[:2]
+    search = max(8, int(round(16 * W / 640.0))) if search is None else int(search)
+    block = (5 if W >= 480 else 3) if block is None else int(block)
+    step = (2 if W >= 480 else 1) if step is None else max(1, int(step))
+    x0, y0, x1, y1 = (int(v) for v in state.region)
+    num = 16 * max(1, int(np.ceil(2 * search / 16.0)))
+    lo = max(int(np.floor(disparity_guess)) - num // 2, 0)
+    xa = max(x0 - lo - num, 0)
+    empty = (np.zeros((0, 3)), np.zeros(0))
+    if x1 - x0 < block or y1 - y0 < block or x1 <= xa:
+        return empty
+    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=block,
+                                 P1=8 * block * block, P2=32 * block * block,
+                                 uniquenessRatio=5, disp12MaxDiff=1,
+                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY
+                                 if (mode or SGBM_MODE) == "3way" else cv2.STEREO_SGBM_MODE_SGBM)
+    disp = sgbm.compute(np.ascontiguousarray(left_gray[y0:y1, xa:x1]),
+                        np.ascontiguousarray(right_gray[y0:y1, xa:x1])).astype(np.float32)
+    disp = disp[::step, x0 - xa::step] / 16.0
+    yy, xx = np.mgrid[y0:y1:step, x0:x1:step]
+    c = np.asarray(state.center, float)
+    dx, dy = xx - c[0], yy - c[1]
+    inv = np.linalg.inv(state.cov)
+    m2 = inv[0, 0] * dx * dx + 2 * inv[0, 1] * dx * dy + inv[1, 1] * dy * dy
+    w = np.zeros(disp.shape, np.float32)
+    hw = state.weights[::step, ::step][:disp.shape[0], :disp.shape[1]]
+    w[:hw.shape[0], :hw.shape[1]] = hw
+    if gain is not None:
+        w *= np.asarray(gain, np.float32)[y0:y1:step, x0:x1:step][:w.shape[0], :w.shape[1]]
+    sel = (m2 < n_sigma ** 2) & (disp > lo + 0.5)
+    if not sel.any():
+        return empty
+    K = camera.K1
+    fb = float(K[0, 0]) * float(np.linalg.norm(camera.T))
+    d = disp[sel].astype(np.float64)
+    Z = fb / d
+    X = np.c_[(xx[sel] - K[0, 2]) * Z / K[0, 0], (yy[sel] - K[1, 2]) * Z / K[1, 1], Z]
+    return X, w[sel].astype(np.float64)
+
+
+def hand_centroid_3d(points: np.ndarray, weights: np.ndarray, prior: np.ndarray | None = None,
+                     radius: float = 0.12, iterations: int = 5, min_points: int = 20,
+                     return_cov: bool = False):
+    """The hand's 3D centre from dense points: mean shift with a ball of `radius` (m), each
+    point weighted by its tracker weight (clipped to 0..2: hand-coloured pixels count, the
+    table and the sleeve hardly), started at `prior` (the last frame's centre) or at the
+    weighted points' median. NaN when too few points. `return_cov`: also the weighted 3x3
+    covariance of the points inside the final ball (the visible hand's extent and
+    orientation)."""
+    X = np.asarray(points, float)
+    wt = np.clip(np.asarray(weights, float), 0.0, 2.0)
+    nan = (np.full(3, np.nan), np.full((3, 3), np.nan)) if return_cov else np.full(3, np.nan)
+    if len(X) < min_points or wt.sum() <= 0:
+        return nan
+    starts = [np.median(X[wt > 0], axis=0)]
+    if prior is not None and np.all(np.isfinite(prior)):
+        starts.insert(0, np.asarray(prior, float).reshape(3))
+    r2 = radius * radius
+    for p in starts:
+        found = False
+        for _ in range(int(iterations)):
+            k = wt * (np.sum((X - p) ** 2, axis=1) < r2)
+            s = k.sum()
+            if s <= 0:
+                break
+            found = True
+            p_new = k @ X / s
+            done = np.linalg.norm(p_new - p) < 1e-4
+            p = p_new
+            if done:
+                break
+        if found:           # a start with no hand points near it (a stale prior) is skipped
+            if not return_cov:
+                return p
+            k = wt * (np.sum((X - p) ** 2, axis=1) < r2)
+            D = X - p
+            return p, (D * k[:, None]).T @ D / max(float(k.sum()), 1e-12)
+    return nan
+
+
+def background_gain(gray: np.ndarray, background: np.ndarray, known: np.ndarray,
+                    region: tuple[int, int, int, int], threshold: float = 12.0,
+                    floor: float = 0.05) -> np.ndarray:
+    """Per-pixel weight gain (H, W) float32 inside `region` (x0, y0, x1, y1; 1 elsewhere): `floor`
+    where the grey image still equals the `background` (the scene before the hand came there,
+    |difference| <= `threshold` after a 3x3 blur) and `known` says the background pixel is
+    real (not the hand itself at the start), else 1.
+
+    Why (measured on the studio bottle recordings): while the hand closes around the bottle,
+    both 2D trackers slide onto the bottle's red cap -- skin-hued, as far away as the hand, so
+    epipolar, depth and speed checks all pass and the dense 3D centre sat 6-13 cm off for
+    about 12 frames. The cap is a static part of the scene: pixels that have not changed since
+    the start cannot be the moving hand."""
+    import cv2
+
+    H, W = gray.shape[:2]
+    out = np.ones((H, W), np.float32)
+    x0, y0, x1, y1 = (int(v) for v in region)
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if x1 <= x0 or y1 <= y0:
+        return out
+    a = gray[y0:y1, x0:x1].astype(np.int16)
+    b = background[y0:y1, x0:x1].astype(np.int16)
+    d = cv2.blur(np.abs(a - b).astype(np.float32), (3, 3))
+    same = (d <= threshold) & known[y0:y1, x0:x1]
+    out[y0:y1, x0:x1] = np.where(same, np.float32(floor), np.float32(1.0))
+    return out
+
+
 class _LazyGray:
     """The two frames in grey, converted on first use."""
 
@@ -227,6 +387,8 @@ class StereoState:
     v_left: np.ndarray | None = None  # filter velocity (left frame, m/s)
     match_right: np.ndarray | None = None  # right point matched to the left centre (px)
     match_score: float = float("nan")     # its NCC peak
+    match_left: np.ndarray | None = None  # left point paired with match_right (dense mode)
+    dense_cov: np.ndarray | None = None   # (3, 3) spread of the dense hand points (left frame)
 
 
 class StereoHandTracker:
@@ -241,7 +403,16 @@ class StereoHandTracker:
     `reinit_after` frames with both views lost trigger a new skin initialisation.
     `correspondence`: "centroid" (default) pairs the two tracked centres (the paper); "match"
     pairs the left centre with the point where the left hand region matches the right image
-    (`match_right`, NCC peak >= `min_match`; else it falls back to the right centre).
+    (`match_right`, NCC peak >= `min_match`; else it falls back to the right centre);
+    "dense" pairs the two projections of the visible hand's 3D centre from dense stereo over
+    the left region (`dense_hand_points`, `hand_centroid_3d` with a ball of `dense_radius` m,
+    started at the last frame's centre when `dense_prior`); a centre off the tracked ellipse
+    (2.5 sigma) is not believed and the tracked centres are paired instead. `background`
+    (dense only, off by default): pixels still equal to the left start frame count little
+    (`background_gain`). Measured with the studio hints, skin init, filtered RMSE / worst cm
+    off -> on: box 640 1.41/2.2 -> 1.00/3.6, 320 1.76/4.8 -> 1.47/3.5; book 640 1.51/2.7 ->
+    1.88/3.4, 320 1.62/3.5 -> 1.69/3.3; bottle 640 3.17/12.0 -> 3.18/9.6, 320 3.01/11.7 ->
+    3.09/12.1: not a win on the bottle, so not the default.
     A view lost (or dropped as inconsistent) for `reseed_after` frames while the other tracks
     is re-seeded: the good view's hand region is searched along the epipolar line in the
     lost view (`epipolar_box`, depths within `reseed_depth` of the filter's estimate) and the
@@ -267,11 +438,20 @@ class StereoHandTracker:
                  max_speed: float = 3.0, max_jump_frames: int = 12,
                  workspace: tuple | None = None, reinit_outside: int = 3,
                  reacquire_min: float = 0.45, keep_model_frames: int = 25,
-                 static_frames: int = 8, motion_gap: int = 4) -> None:
-        if correspondence not in ("match", "centroid"):
-            raise ValueError(f"correspondence must be 'match' or 'centroid', not "
+                 static_frames: int = 8, motion_gap: int = 4, dense_radius: float = 0.12,
+                 dense_prior: bool = True, background: bool = False) -> None:
+        if correspondence not in ("match", "centroid", "dense"):
+            raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
+        if correspondence == "dense" and not is_rectified(camera):
+            correspondence = "match"     # dense block matching needs row-aligned images
         self.correspondence = correspondence
+        self.dense_radius = float(dense_radius)
+        self.dense_prior = bool(dense_prior)
+        self.background = bool(background)
+        self._bg: np.ndarray | None = None
+        self._bg_known: np.ndarray | None = None
+        self._dense_last: np.ndarray | None = None
         self.match_search = int(match_search)
         self.min_match = float(min_match)
         self.reseed_after = int(reseed_after)
@@ -369,6 +549,8 @@ class StereoHandTracker:
         st_r = self.right_tracker.start(rights[-1], center=det_r.center, cov=det_r.cov,
                                         mask=det_r.mask)
         self.pf = ParticleFilter3D(self.camera, **self.filter_kw) if self.use_filter else None
+        if self.correspondence == "dense" and self.background:
+            self._set_background(lefts[-1], st_l)
         for q in self._recent:
             q.clear()
         self._one_lost = [0, 0]
@@ -380,6 +562,21 @@ class StereoHandTracker:
         self._both_lost = 0
         self.last_rejection = ""
         return self._combine(st_l, st_r, lefts[-1], rights[-1], reinit=True)
+
+    def _set_background(self, left: np.ndarray, st: TrackState) -> None:
+        """Keep the left start frame as the scene's background for `background_gain`; the
+        hand's own pixels there (its ellipse to 3 sigma, doubled) are not background."""
+        import cv2
+
+        g = cv2.cvtColor(np.ascontiguousarray(left), cv2.COLOR_BGR2GRAY)
+        H, W = g.shape
+        known = np.ones((H, W), bool)
+        c = np.asarray(st.center, float)
+        sd = 6.0 * np.sqrt(np.maximum(np.diag(st.cov), 1.0))
+        x0, y0 = int(max(c[0] - sd[0], 0)), int(max(c[1] - sd[1], 0))
+        x1, y1 = int(min(c[0] + sd[0] + 1, W)), int(min(c[1] + sd[1] + 1, H))
+        known[y0:y1, x0:x1] = False
+        self._bg, self._bg_known = g, known
 
     def _tolerance(self, cov_l: np.ndarray, cov_r: np.ndarray) -> float:
         """Epipolar tolerance (px) for two ellipses: fixed, or relative to their size."""
@@ -578,17 +775,51 @@ class StereoHandTracker:
                         st_r, lost_r = new, False
                     self._one_lost[v] = 0
                     self.reseeds += 1
-        uv_r = st_r.center
-        matched, mscore = None, float("nan")
+        uv_l, uv_r = st_l.center, st_r.center
+        matched, mscore, matched_l, dcov = None, float("nan"), None, None
         if self.correspondence == "match" and not lost_l and not lost_r:
             m = match_right(gray[0], gray[1], st_l, st_r.center, search=self.match_search)
             if m is not None:
                 matched, mscore = m
                 if mscore >= self.min_match:
                     uv_r = matched
+        elif self.correspondence == "dense" and not lost_l and not lost_r:
+            prior = self._dense_last if (self.dense_prior and not reinit) else None
+            guess = float(st_l.center[0] - st_r.center[0])
+            search = None
+            if prior is not None:         # the last frame's depth: robust to one drifted view
+                guess = float(self.camera.K1[0, 0] * np.linalg.norm(self.camera.T) / prior[2])
+                search = 8                # and a narrower one (about +-15 cm at 1 m, 640 px)
+            gain = None
+            if self.background and self._bg is not None and self._bg_known is not None \
+                    and self._bg.shape == gray[0].shape:
+                gain = background_gain(gray[0], self._bg, self._bg_known, st_l.region)
+            pts, wts = dense_hand_points(gray[0], gray[1], st_l, self.camera, guess,
+                                         search=search, gain=gain)
+            p3, dcov = hand_centroid_3d(pts, wts, prior, radius=self.dense_radius,
+                                        return_cov=True)
+            if np.all(np.isfinite(p3)) and p3[2] > 0:
+                # a rectified pair (dense needs one): plain pinhole projections, no distortion
+                hl = self.camera.K1 @ p3
+                hr = self.camera.K2 @ (p3 + np.asarray(self.camera.T, float).ravel())
+                uv3, uv3_r = hl[:2] / hl[2], hr[:2] / hr[2]
+                dv = uv3 - st_l.center
+                inv = np.linalg.inv(st_l.cov)
+                if float(dv @ inv @ dv) > 2.5 ** 2:      # off the tracked hand: not believed
+                    p3 = np.full(3, np.nan)
+            if np.all(np.isfinite(p3)) and p3[2] > 0:
+                matched_l, matched = uv3, uv3_r
+                mscore = float(min(1.0, len(pts) / max(float(np.prod(
+                    np.shape(st_l.weights))), 1.0)))
+                uv_l, uv_r = matched_l, matched
+                self._dense_last = p3
+            else:
+                self._dense_last = None
+        if lost_l or lost_r:
+            self._dense_last = None
         raw_left = np.full(3, np.nan)
         if not lost_l and not lost_r:
-            raw_left = self.camera.triangulate(st_l.center[None], uv_r[None])[0]
+            raw_left = self.camera.triangulate(uv_l[None], uv_r[None])[0]
             if not self.in_workspace(raw_left):
                 self._outside += 1
                 lost_l = lost_r = True
@@ -600,7 +831,9 @@ class StereoHandTracker:
             found = self._reacquire(left, right)
             if found is not None:
                 st_l, st_r, raw_left = found
-                uv_r = st_r.center
+                uv_l, uv_r = st_l.center, st_r.center
+                matched, mscore, matched_l, dcov = None, float("nan"), None, None
+                self._dense_last = None
                 lost_l = lost_r = False
                 self.reacquisitions += 1
         self._since_p += 1
@@ -609,7 +842,7 @@ class StereoHandTracker:
         cov6 = v_left = None
         nan2 = np.full(2, np.nan)
         both = not lost_l and not lost_r
-        self._recent[0].append(st_l.center if both else nan2)
+        self._recent[0].append(uv_l if both else nan2)
         self._recent[1].append(uv_r if both else nan2)
         if self.pf is not None and self.adapt_noise and len(self._recent[0]) >= 12:
             sig = [estimate_pixel_noise(np.array(q)) for q in self._recent]
@@ -620,7 +853,7 @@ class StereoHandTracker:
             else:
                 if self.pf.initialised:
                     self.pf.predict(coast=lost_l != lost_r)
-                est = self.pf.update(None if lost_l else st_l.center,
+                est = self.pf.update(None if lost_l else uv_l,
                                      None if lost_r else uv_r,
                                      st_l.score, st_r.score)
                 reinit = reinit or est.reinit
@@ -638,7 +871,9 @@ class StereoHandTracker:
         p_raw = apply_transform(self.robot_T_left, raw_left)
         return StereoState(p_robot, p_raw, p_left, float(conf), st_l, st_r, lost_l, lost_r,
                            True, epi, cov6, reinit, v_left,
-                           None if matched is None else np.asarray(matched), mscore)
+                           None if matched is None else np.asarray(matched), mscore,
+                           None if matched_l is None else np.asarray(matched_l),
+                           dcov if matched_l is not None else None)
 
 
 # --------------------------------------------------------------------------- whole recordings
@@ -662,6 +897,9 @@ class HandTrack:
     p_raw_robot: np.ndarray | None = None   # (N, 3) plain triangulation
     right_measured: np.ndarray | None = None  # (N, 2) right point paired with the left centre
     match_score: np.ndarray | None = None     # (N,) its NCC peak (NaN: centroid pairing)
+    dense_cov: np.ndarray | None = None       # (N, 3, 3) dense hand points' spread (left frame)
+    left_measured: np.ndarray | None = None   # (N, 2) left point of the pair (dense pairing:
+    #                                           the projected 3D hand centre; else = lx, ly)
     states_left: list = field(default_factory=list)
     states_right: list = field(default_factory=list)
     raw: bool = False
@@ -694,6 +932,8 @@ class HandTrack:
                         raw_z=self.p_raw_robot[:, 2])
         if self.right_measured is not None:
             cols.update(mrx=self.right_measured[:, 0], mry=self.right_measured[:, 1])
+        if self.left_measured is not None:
+            cols.update(mlx=self.left_measured[:, 0], mly=self.left_measured[:, 1])
         if self.match_score is not None:
             cols["match_score"] = self.match_score
         write_csv(path, cols)
@@ -714,6 +954,7 @@ class HandTrack:
                    scores_right=f("score_right") if "score_right" in c else None,
                    p_raw_robot=raw,
                    right_measured=np.c_[f("mrx"), f("mry")] if "mrx" in c else None,
+                   left_measured=np.c_[f("mlx"), f("mly")] if "mlx" in c else None,
                    match_score=f("match_score") if "match_score" in c else None)
 
     def with_offset(self, offset: np.ndarray) -> "HandTrack":
@@ -743,8 +984,8 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
                    scores_left: np.ndarray, scores_right: np.ndarray, lost_left: np.ndarray,
                    lost_right: np.ndarray, fps: float, robot_T_left: np.ndarray | None = None,
                    pixel_sigma: float | str = "auto", smooth: bool = True,
-                   restarts: np.ndarray | None = None, **filter_kw
-                   ) -> tuple[np.ndarray, np.ndarray, dict]:
+                   restarts: np.ndarray | None = None, score_power: float = 8.0,
+                   **filter_kw) -> tuple[np.ndarray, np.ndarray, dict]:
     """Run the 3D particle filter over recorded per-view centres (offline).
 
     The 2D trackers do not depend on the filter, so a recording is tracked once and filtered
@@ -752,6 +993,17 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     (`estimate_pixel_noise`); `smooth` adds the RTS backward pass. Frames with both views lost
     are predicted only; frames before the first tracked one stay NaN; `restarts` (T,) bool
     marks frames where the trackers were re-initialised (the filter restarts there too).
+    `score_power` (`ParticleFilter3D`): each view's tracking score (Bhattacharyya, ~0.88 on a
+    well-tracked hand) is raised to this power before it scales the measurement's pixel
+    variance (sigma^2 / score), so frames whose histogram match drops (0.55-0.65 while both
+    trackers lag a fast reach and slide onto the bottle's skin-hued cap, consistently in both
+    views, so no epipolar or depth check fires) count far less against the motion model; the
+    typical likelihood is broader too (fewer starved particles). Measured over 6 filter seeds
+    on the recorded centres of the studio recordings (skin init, shipped hints), filtered RMSE
+    / mean worst frame cm, power 1 -> 8: bottle 640 3.18/11.1 -> 3.08/9.3, 320 3.14/13.5 ->
+    2.96/10.4; box 640 1.43/3.1 -> 1.42/2.4, 320 1.80/6.1 -> 1.83/5.7; book 640 1.51/2.8 ->
+    1.53/2.8, 320 1.64/3.4 -> 1.66/3.4. The worst frame varies by 2-4 cm with the filter's
+    seed alone (even a 1e-16 change in the inputs): compare variants over seeds.
     Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used).
     """
     cl = np.asarray(centers_left, float)
@@ -768,7 +1020,7 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
         sigma = max(sigma, 0.5)      # sharper likelihoods starve 1500 particles
     else:
         sigma = float(pixel_sigma)
-    kw = {"dt": 1.0 / float(fps)}
+    kw = {"dt": 1.0 / float(fps), "score_power": float(score_power)}
     kw.update(filter_kw)
     kw["pixel_sigma"] = sigma
     pf = ParticleFilter3D(camera, **kw)
@@ -825,8 +1077,11 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     recording's `tracking_hints` (none when absent), None turns them off, or give them. The
     hints may also set `correspondence` ("match": the left hand region found in the right
     image, the same pixels in both views — two centroids of two segmentations differ by
-    about a pixel of disparity, several cm in depth), `match_search` and
-    `init_wait_frames`. Other keywords go to `StereoHandTracker`.
+    about a pixel of disparity, several cm in depth; "dense": the 3D centre of the hand's
+    dense-stereo points, the studio's choice), `match_search` and `init_wait_frames`.
+    Other keywords go to `StereoHandTracker`. The filter is fed `left_measured` /
+    `right_measured` (the pair actually used; the tracked centres lx, ly / rx, ry stay in
+    the CSV as they were).
     """
     from demograsp.recording import Recording
 
@@ -860,6 +1115,8 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     cl = np.full((n, 2), np.nan)
     cr = np.full((n, 2), np.nan)
     mr = np.full((n, 2), np.nan)
+    ml = np.full((n, 2), np.nan)
+    dc = np.full((n, 3, 3), np.nan)
     ms = np.full(n, np.nan)
     sl = np.zeros(n)
     sr = np.zeros(n)
@@ -894,8 +1151,12 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             cl[i], cr[i] = st.left.center, st.right.center
             sl[i], sr[i] = st.left.score, st.right.score
             ms[i] = st.match_score
-            use = st.match_right is not None and st.match_score >= tracker.min_match
+            use = st.match_right is not None and (st.match_left is not None
+                                                  or st.match_score >= tracker.min_match)
             mr[i] = st.match_right if use else st.right.center
+            ml[i] = st.match_left if (use and st.match_left is not None) else st.left.center
+            if st.dense_cov is not None:
+                dc[i] = st.dense_cov
             if keep_states:
                 states_l[i], states_r[i] = st.left, st.right
         bar(i + 1)
@@ -903,7 +1164,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     if raw:
         P, conf = Praw.copy(), conf_raw
     else:
-        P, conf, _info = filter_centres(rec.camera, cl, mr, sl, sr, lost_l, lost_r, rec.fps,
+        P, conf, _info = filter_centres(rec.camera, ml, mr, sl, sr, lost_l, lost_r, rec.fps,
                                         rec.robot_T_left, pixel_sigma=pixel_sigma,
                                         smooth=smooth, restarts=restarts,
                                         **(filter_kw or {}))
@@ -915,7 +1176,8 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     return HandTrack(frame=np.arange(n), t=np.arange(n) / rec.fps, p_robot=P, offset=off_robot,
                      confidence=conf, lost_left=lost_l, lost_right=lost_r, centers_left=cl,
                      centers_right=cr, scores_left=sl, scores_right=sr, p_raw_robot=Praw,
-                     right_measured=mr, match_score=ms, states_left=states_l if keep_states else [],
+                     right_measured=mr, left_measured=ml, dense_cov=dc, match_score=ms,
+                     states_left=states_l if keep_states else [],
                      states_right=states_r if keep_states else [], raw=raw)
 
 
@@ -924,8 +1186,8 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     `tracking`, all optional): `workspace_robot` [[x0, x1], [y0, y1], [z0, z1]] (where the hand
     can be, robot frame), `palm_offset_left` [dx, dy, dz] (tracked blob centre -> palm centre,
     left-camera frame, m — a hand-model calibration measured on other recordings),
-    `correspondence` ("match"|"centroid"), `match_search` (px), `init_wait_frames` (frames to
-    collect before skin initialisation, so the hand is found by motion)."""
+    `correspondence` ("dense"|"match"|"centroid"), `match_search` (px), `init_wait_frames`
+    (frames to collect before skin initialisation, so the hand is found by motion)."""
     from demograsp.errors import RecordingError
 
     h = (meta or {}).get("tracking") or {}

@@ -2,12 +2,14 @@
 
 Why: `demograsp.speech` classifies voice-activity segments as "start", "stop" or another word
 with a small MLP. The shipped weights are trained on synthetic studio tracks built from every
-bundled voice (`clips/`) plus the real Speech Commands recordings in
-`tests/data/speech_commands` (CC BY 4.0, Warden 2018; see README.md here) — so the model has
-heard real people say "stop". Held-out scores (voices and speakers never trained on) come from
-`benchmarks/bench_speech.py`, which retrains per fold.
+bundled voice (`clips/`), the 84 training-only voices (`train_clips.npz`) and the real Speech
+Commands recordings in `tests/data/speech_commands` (CC BY 4.0, Warden 2018; see README.md
+here) — so the model has heard many talkers and real people say "stop". Augmentation: speaking
+rate ±20 %, vocal-tract-length warp ±15 % (both measured to help held-out voices). Held-out
+scores (voices and speakers never trained on) come from `benchmarks/bench_speech.py`, which
+retrains per fold.
 
-    python src/demograsp/data/speech/make_model.py [--tracks 1000] [--hidden 64]
+    python src/demograsp/data/speech/make_model.py [--tracks 1000] [--hidden 128]
 """
 
 from __future__ import annotations
@@ -27,17 +29,24 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tracks", type=int, default=1000)
-    ap.add_argument("--hidden", type=int, default=64)
+    ap.add_argument("--hidden", type=int, default=128)
+    ap.add_argument("--vtlp", type=float, default=0.15)
+    ap.add_argument("--rate-jitter", type=float, default=0.2)
+    ap.add_argument("--focus-share", type=float, default=0.4,
+                    help="share of tracks spoken by the studio voices and real speakers only")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--real", default=str(ROOT / "tests" / "data" / "speech_commands"))
     ap.add_argument("--out", default=str(HERE / "keyword_model.npz"))
     args = ap.parse_args(argv)
-    clips = dict(bundled_clips())
+    clips = {**bundled_clips(), **S.training_clips()}
     if Path(args.real).is_dir():
         clips.update(S.load_word_clips(args.real, prefix="sc-"))
+    focus = [v for v, _ in clips if not v.startswith(("xe-", "xf-"))]
     t0 = time.perf_counter()
     S.train_keyword_model(args.out, voices=None, clips=clips, n_tracks=args.tracks,
-                          seed=args.seed, hidden=(args.hidden,))
+                          seed=args.seed, hidden=(args.hidden,), vtlp=args.vtlp,
+                          rate_jitter=args.rate_jitter, focus_voices=focus,
+                          focus_share=args.focus_share)
     print(f"trained on {len({v for v, _ in clips})} voices, {args.tracks} tracks in "
           f"{time.perf_counter() - t0:.0f} s -> {args.out}", file=sys.stderr)
     return 0
