@@ -367,6 +367,8 @@ def bench_throughput(root: Path, quick: bool) -> dict:
     for label, kw in (("2 trackers + filter (centroid)", dict(correspondence="centroid")),
                       ("2 trackers + filter (matched pairing)", dict(correspondence="match")),
                       ("2 trackers + filter (dense pairing)", dict(correspondence="dense")),
+                      ("  the same, no score-drop rescue", dict(correspondence="dense",
+                                                               rescue=False)),
                       ("2 trackers, raw triangulation", dict(filter=False))):
         tr = StereoHandTracker(rec.camera, rec.robot_T_left, **kw)
         st = tr.start(L[0], R[0], c("l"), c("r"))

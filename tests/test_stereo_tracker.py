@@ -368,3 +368,28 @@ def test_background_gain_marks_unchanged_known_pixels():
     assert np.all(g[far] == np.float32(0.05))                       # unchanged scene
     g2 = background_gain(gray, bg, known, (0, 0, 10, 10))
     assert np.all(g2[:, 10:] == 1.0) and np.all(g2[10:, :] == 1.0)
+
+
+def test_rescue_restarts_em_around_a_view_whose_score_dropped(scene):
+    """A left state that has slid off the ball (centre 1.5 start-sigmas away, score well below
+    the view's recent median) is replaced by the best of the EM restarts around it, which is
+    back on the ball; a state scoring as usual is left alone."""
+    import copy
+
+    cam, path, frames, _ = scene
+    tr = StereoHandTracker(cam, filter=False, rescue=True)
+    run(tr, frames[:30])
+    lt = tr.left_tracker
+    k = 30
+    truth = cam.project(path[k][None], "left")[0]
+    good = lt.relocate(frames[k][0], truth)
+    same = tr._rescue(0, lt, frames[k][0], good)
+    assert same is good and tr.rescues == 0
+    sx = tr.rescue_sigmas * np.sqrt(lt.ref_cov_[0, 0])
+    bad = copy.copy(good)
+    bad.center = truth + np.array([sx * np.random.default_rng().choice([-1, 1]), 0.0])
+    bad.score = 0.5 * good.score
+    fixed = tr._rescue(0, lt, frames[k][0], bad)
+    assert tr.rescues == 1 and fixed.score > bad.score
+    assert np.linalg.norm(fixed.center - truth) < 3.0
+    assert lt.state_ is fixed and not fixed.lost

@@ -421,6 +421,20 @@ class StereoHandTracker:
     3D: a triangulated point farther from the last accepted one than `max_speed` (m/s) allows
     marks both views lost, for at most `max_jump_frames` frames in a row (then the new place
     is believed).
+    `rescue` (default on): when a view's score falls below `rescue_ratio` (0.85) times its
+    median over the last 50 frames, EM restarts with the start ellipse from the result and 4
+    points `rescue_sigmas` (1.5) start-sigmas around it, keeping the best score (`_rescue`).
+    Why (studio bottle, frames ~226-237): both trackers slide onto the bottle's skin-hued cap
+    while the hand closes around the bottle; EM started at the true centre then scores
+    0.86-0.90 against 0.55-0.69 where the track sits, so the right basin wins on the score
+    once a start lands in it. Filtered RMSE / mean worst frame cm over 4 filter seeds (demo: 3),
+    off -> on: bottle3 320 2.92/10.3 -> 2.83/8.7, bottle12 320 4.19/17.0 -> 3.48/9.6,
+    bottle3 640 3.10/9.9 -> 2.96/7.7, bottle12 640 4.23/11.8 -> 4.13/6.5, demo bottle
+    2.79/12.6 -> 2.82/11.3, demo book 1.90/5.4 -> 1.88/4.9; the other box / book recordings
+    within 0.04 cm. The ratio matters: 0.75 was worse than off on the bottles, 0.8 between.
+    Measured and dropped: a second EM start from a constant-velocity 3D prediction (bottle12
+    320 4.19 -> 4.54 cm: the dense 3D points follow the drifting trackers, so their velocity
+    points the wrong way).
     `tracker_kw` / `filter_kw` go to `EMShiftTracker` / `ParticleFilter3D`. The filter's
     `pixel_sigma` follows the centres' measured noise over the last `noise_window` frames
     (`estimate_pixel_noise`) unless `filter_kw` fixes it.
@@ -439,13 +453,19 @@ class StereoHandTracker:
                  workspace: tuple | None = None, reinit_outside: int = 3,
                  reacquire_min: float = 0.45, keep_model_frames: int = 25,
                  static_frames: int = 8, motion_gap: int = 4, dense_radius: float = 0.12,
-                 dense_prior: bool = True, background: bool = False) -> None:
+                 dense_prior: bool = True, background: bool = False,
+                 rescue: bool = True,
+                 rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
         if correspondence == "dense" and not is_rectified(camera):
             correspondence = "match"     # dense block matching needs row-aligned images
         self.correspondence = correspondence
+        self.rescue, self.rescue_ratio = bool(rescue), float(rescue_ratio)
+        self.rescue_sigmas = float(rescue_sigmas)
+        self._score_hist = (deque(maxlen=50), deque(maxlen=50))
+        self.rescues = 0
         self.dense_radius = float(dense_radius)
         self.dense_prior = bool(dense_prior)
         self.background = bool(background)
@@ -700,10 +720,38 @@ class StereoHandTracker:
             raise RuntimeError("call start() (and check .started) before update()")
         st_l = self.left_tracker.update(left)
         st_r = self.right_tracker.update(right)
+        if self.rescue:
+            st_l = self._rescue(0, self.left_tracker, left, st_l)
+            st_r = self._rescue(1, self.right_tracker, right, st_r)
         out = self._combine(st_l, st_r, left, right, reinit=False)
         if self.workspace is not None and self.static_frames > 0 and self.started:
             self._check_static(left, right, out)
         return out
+
+    def _rescue(self, view: int, tracker: EMShiftTracker, frame: np.ndarray,
+                st: TrackState) -> TrackState:
+        """When a view's score falls below `rescue_ratio` times its recent median, EM is
+        restarted (`relocate`, the start ellipse and the existing model) from the result and
+        from 4 points `rescue_sigmas` start-sigmas around it; the best-scoring one replaces
+        the result when it scores higher."""
+        hist = self._score_hist[view]
+        if st.lost:
+            return st
+        if len(hist) >= 10 and st.score < self.rescue_ratio * float(np.median(hist)) \
+                and tracker.ref_cov_ is not None:
+            sx, sy = self.rescue_sigmas * np.sqrt(np.diag(tracker.ref_cov_))
+            c = np.asarray(st.center, float)
+            best = st
+            for d in ((0, 0), (sx, 0), (-sx, 0), (0, sy), (0, -sy)):
+                cand = tracker.relocate(frame, c + np.asarray(d, float))
+                if cand.score > best.score:
+                    best = cand
+            if best is not st:
+                tracker.accept(best)
+                self.rescues += 1
+                st = best
+        hist.append(st.score)
+        return st
 
     def _check_static(self, left: np.ndarray, right: np.ndarray, st: StereoState) -> None:
         """Loss detector for a track stuck on a static thing (the table, a bottle cap) while the
