@@ -40,6 +40,7 @@ from demograsp.geometry.calibration import calibrate_stereo  # noqa: E402
 from demograsp.geometry.camera import StereoCamera  # noqa: E402
 from demograsp.geometry.transforms import apply_transform  # noqa: E402
 from demograsp.tracking.filter import ParticleFilter3D, rts_smooth  # noqa: E402
+from demograsp.tracking.skin import find_hand  # noqa: E402
 from demograsp.tracking.stereo import (StereoHandTracker, epipolar_distance,  # noqa: E402
                                        filter_centres, track_recording)
 
@@ -87,11 +88,24 @@ def bench_stb(data: Path) -> dict:
     print("\n## STB real stereo pair (B1Counting frame 0): triangulated hand centre")
     print(f"{'method':<34} {'started':>7} {'epi px':>7} {'to palm mm':>11} "
           f"{'to 21-joint mean mm':>20} {'depth err mm':>13}")
-    for name, n_upd, corr in (("skin init (mask centroid)", 0, "centroid"),
-                              ("EM-shift, centroid pairing", 3, "centroid"),
-                              ("EM-shift, matched pairing", 3, "match")):
+    # a still has no motion: the tracker's own start (which needs motion over skin-coloured
+    # scenes) is tried as is, and with the skin-blob rule for stills (`motion_path=False`)
+    stills = [find_hand(im, motion_path=False) for im in (left, right)]
+    inits = (None, None) if None in stills else tuple((d.center, d.cov) for d in stills)
+    for name, n_upd, corr, init in (
+            ("skin init (mask centroid)", 0, "centroid", (None, None)),
+            ("EM-shift, centroid pairing", 3, "centroid", (None, None)),
+            ("EM-shift, matched pairing", 3, "match", (None, None)),
+            ("still skin init (mask centroid)", 0, "centroid", inits),
+            ("still init, EM-shift, centroid", 3, "centroid", inits),
+            ("still init, EM-shift, matched", 3, "match", inits)):
+        if name.startswith("still") and inits[0] is None:
+            out[name] = {"started": False, "reason": "no skin blob in a still"}
+            print(f"{name:<34} {'no':>7}  no skin blob in a still")
+            continue
         tr = StereoHandTracker(cam, filter=False, correspondence=corr)
-        st = tr.start(left, right)
+        st = tr.start(left, right, init_left=inits[0] if init[0] is not None else None,
+                      init_right=inits[1] if init[1] is not None else None)
         for _ in range(n_upd):
             if st.started:
                 st = tr.update(left, right)
