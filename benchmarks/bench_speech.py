@@ -164,7 +164,6 @@ def main(argv=None) -> int:
     ap.add_argument("--focus-share", type=float, default=0.4,
                     help="share of training tracks spoken by the fold's studio voices and "
                          "real speakers only (as make_model.py does with all of them)")
-    ap.add_argument("--feat-norm", type=int, default=None)
     ap.add_argument("--no-extra", action="store_true",
                     help="train folds on the 8 studio voices + real speakers only (the old "
                          "setup), not also on the training-only voices of train_clips.npz")
@@ -176,8 +175,6 @@ def main(argv=None) -> int:
                     help="only the shipped model (no held-out folds)")
     args = ap.parse_args(argv)
 
-    if args.feat_norm is not None:
-        S.FEAT_NORM = args.feat_norm
     snrs = [float(s) for s in args.snr.split(",")]
     methods = args.methods.split(",")
     n_tracks = args.tracks or (2 if args.quick else 4)

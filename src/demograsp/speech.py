@@ -190,7 +190,6 @@ FEAT_TAIL = 25     # frames kept after a segment ends (a weak final burst: start
 
 END_PRE = 24        # frames before a segment's end in the end window
 END_POST = 16       # frames after it
-FEAT_NORM = 0       # time-normalised window: the segment resampled to this many frames (0: off)
 
 
 def _pool(W: np.ndarray) -> np.ndarray:
@@ -206,8 +205,8 @@ def segment_features(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarr
     masked), a 0.4 s window around its end (the final burst — t, k or p — tells start from
     stark and stop from stock, and sits at a different place in every voice), its duration
     and peak. Vectorised over segments."""
-    n_feat = ((FEAT_PRE + FEAT_LEN) // FEAT_TPOOL + (END_PRE + END_POST) // FEAT_TPOOL
-              + FEAT_NORM) * (N_MELS // FEAT_FPOOL) + 2
+    n_feat = ((FEAT_PRE + FEAT_LEN) // FEAT_TPOOL + (END_PRE + END_POST) // FEAT_TPOOL) * \
+        (N_MELS // FEAT_FPOOL) + 2
     if not segments:
         return np.zeros((0, n_feat), dtype=np.float32)
     T = D.shape[0]
@@ -221,26 +220,10 @@ def segment_features(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarr
     W = Dp[pad + on[:, None] + rel]                                       # (n, t, bands)
     W = W * ((rel <= (off - on)[:, None] + FEAT_TAIL) & (on[:, None] + rel < T))[:, :, None]
     E = Dp[pad + off[:, None] + np.arange(-END_PRE, END_POST)[None, :]]
-    parts = []
-    if FEAT_NORM:
-        # the word itself stretched to FEAT_NORM frames: the same phone lands on the same
-        # feature whether the talker is quick or slow (mean of each stretch of frames)
-        span = int(max((off - on).max(), FEAT_NORM)) + 1
-        C = np.concatenate([np.zeros((len(on), 1, N_MELS), np.float32),
-                            np.cumsum(Dp[np.minimum(pad + on[:, None] + np.arange(span)[None, :],
-                                                    len(Dp) - 1)], axis=1)], axis=1)
-        k = np.arange(FEAT_NORM + 1)[None, :]
-        edges = np.round(k / FEAT_NORM * (off - on)[:, None]).astype(int)
-        edges = np.maximum.accumulate(edges - k, axis=1) + k      # strictly increasing
-        idx = np.arange(len(on))[:, None]
-        Sm = (C[idx, edges[:, 1:]] - C[idx, edges[:, :-1]]) / \
-            (edges[:, 1:] - edges[:, :-1])[:, :, None]
-        parts.append(Sm.reshape(len(on), FEAT_NORM, N_MELS // FEAT_FPOOL, FEAT_FPOOL)
-                     .mean(axis=3).reshape(len(on), -1) / 10.0)
     W, E = _pool(W), _pool(E)
     dur = np.minimum((off - on) * HOP / SR, 2.0)[:, None]
     peak = W.max(axis=1, keepdims=True)
-    feats = np.concatenate([W / 10.0, E / 10.0] + parts + [dur, peak / 10.0], axis=1)
+    feats = np.concatenate([W / 10.0, E / 10.0, dur, peak / 10.0], axis=1)
     return feats.astype(np.float32)
 
 
