@@ -317,19 +317,20 @@ def bench_product(root: Path, quick: bool) -> dict:
     vs raw (the raw points get the same palm offset)."""
     from demograsp.recording import Recording
     from demograsp.synth.studio import studio_tracking_hints
+    from demograsp.tracking.stereo import hint_tracker_kwargs
 
     h = studio_tracking_hints()
     out: dict = {"hints": {k: v for k, v in h.items() if k != "workspace_robot"}}
     print("\n## Shipped path: track_recording with the studio's hints "
-          f"(pairing {h.get('correspondence')}, palm offset {h.get('palm_offset_left')}), "
-          "skin initialisation")
+          f"(pairing {h.get('correspondence')}, hand point {h.get('hand_point', 'visible')}, "
+          f"palm offset {h.get('palm_offset_left')}), skin initialisation")
     print(f"{'recording':<18} {'both%':>6} {'raw rmse':>8} {'raw max':>7} {'filt rmse':>9} "
-          f"{'filt max':>8} {'pairs/s':>8}")
+          f"{'filt max':>8} {'pairs/s':>8} {'3-seed rmse':>11} {'max':>5} {'>5cm':>5}")
     for name, path, _size in studio_recordings(root, quick):
         rec = Recording.open(path)
         f = rec.truth().frames
         truth = np.c_[f["x"], f["y"], f["z"]]
-        kw = {k: h[k] for k in ("correspondence", "match_search") if k in h}
+        kw = hint_tracker_kwargs(h)
         t0 = time.perf_counter()
         tr = track_recording(path, progress=False, keep_states=False,
                              palm_offset=np.asarray(h["palm_offset_left"], float), **kw)
@@ -338,11 +339,26 @@ def bench_product(root: Path, quick: bool) -> dict:
         r = {"both_tracked": float(both.mean()), "raw": _err(tr.p_raw_robot + tr.offset,
                                                                 truth, both),
              "filtered": _err(tr.p_robot, truth, both), "pairs_per_s_incl_decode": len(tr) / secs}
+        # the worst frame varies with the filter's seed alone: the mean over 3 seeds
+        seeds = []
+        for seed in range(3):
+            P, _c, _i = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
+                                       tr.scores_left, tr.scores_right, tr.lost_left,
+                                       tr.lost_right, rec.fps, rec.robot_T_left, seed=seed)
+            e = _err(P + tr.offset, truth, both)
+            e["over_5cm"] = int(np.sum(both & (np.linalg.norm(P + tr.offset - truth, axis=1)
+                                               > 0.05)))
+            seeds.append(e)
+        r["filtered_seeds"] = {k: float(np.mean([e[k] for e in seeds]))
+                               for k in ("rmse_cm", "max_cm", "over_5cm")}
         out[name] = r
+        fs = r["filtered_seeds"]
         print(f"{name:<18} {100 * r['both_tracked']:>6.1f} {r['raw']['rmse_cm']:>8.2f} "
               f"{r['raw']['max_cm']:>7.2f} {r['filtered']['rmse_cm']:>9.2f} "
-              f"{r['filtered']['max_cm']:>8.2f} {r['pairs_per_s_incl_decode']:>8.1f}")
-    print("(cm, robot frame, frames where both views track; max = worst such frame)")
+              f"{r['filtered']['max_cm']:>8.2f} {r['pairs_per_s_incl_decode']:>8.1f} "
+              f"{fs['rmse_cm']:>11.2f} {fs['max_cm']:>5.1f} {fs['over_5cm']:>5.1f}")
+    print("(cm, robot frame, frames where both views track; max = worst such frame; 3-seed: "
+          "filtered again with filter seeds 0-2, mean)")
     return out
 
 
@@ -359,6 +375,8 @@ def _err(P: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- throughput
 def bench_throughput(root: Path, quick: bool) -> dict:
     from demograsp.recording import Recording
+    from demograsp.synth.studio import studio_tracking_hints
+    from demograsp.tracking.stereo import hint_tracker_kwargs
 
     recs = studio_recordings(root, True)
     name, path, _ = recs[0]
@@ -381,6 +399,8 @@ def bench_throughput(root: Path, quick: bool) -> dict:
     for label, kw in (("2 trackers + filter (centroid)", dict(correspondence="centroid")),
                       ("2 trackers + filter (matched pairing)", dict(correspondence="match")),
                       ("2 trackers + filter (dense pairing)", dict(correspondence="dense")),
+                      ("  + segment hand point (shipped hints)",
+                       hint_tracker_kwargs(studio_tracking_hints())),
                       ("  the same, no score-drop rescue", dict(correspondence="dense",
                                                                rescue=False)),
                       ("2 trackers, raw triangulation", dict(filter=False))):

@@ -220,3 +220,184 @@ def test_score_power_trusts_a_low_score_jump_less(cam):
             moved[power] += float(np.linalg.norm(est.p_left - before)) / 4
             assert 0.0 <= est.confidence <= 1.0
     assert moved[8.0] < 0.85 * moved[1.0]
+
+
+# --------------------------------------------------------------------------- segment hand point
+@pytest.fixture(scope="module")
+def ball_scene():
+    """A shaded skin-coloured ball on a grey background, ~1 m from a virtual stereo pair (the
+    scene of test_stereo_tracker), with a started stereo tracker on one random frame."""
+    import cv2
+
+    from test_stereo_tracker import ball_path, render_ball
+    from demograsp.tracking.procedural import grey_background
+    from demograsp.tracking.stereo import StereoHandTracker
+
+    size = (320, 240)
+    cam = StereoCamera.ideal(size, 60.0, 0.10)
+    rng = np.random.default_rng()
+    bg = grey_background(size[1], size[0], rng)
+    path = ball_path(40)
+    k = int(rng.integers(5, len(path)))
+    frames = [(render_ball(cam, p, "left", bg, rng), render_ball(cam, p, "right", bg, rng))
+              for p in path[k - 4:k + 1]]
+    tr = StereoHandTracker(cam, filter=False)
+    st = tr.start(*frames[0])
+    for left, right in frames[1:]:
+        st = tr.update(left, right)
+    gray = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames[-1]]
+    return cam, path[k], frames[-1], gray, tr, st
+
+
+def _shifted(state, shift):
+    """The tracker's state moved by `shift` px, with uniform weights over its new region (a
+    tracker whose ellipse sits on one side of the hand)."""
+    from demograsp.tracking.emshift import TrackState, ellipse_box
+
+    c = np.asarray(state.center, float) + shift
+    box = ellipse_box(c, state.cov, 2.5, (240, 320))
+    w = np.ones((box[3] - box[1], box[2] - box[0]), np.float32)
+    return TrackState(center=c, cov=state.cov, weights=w, region=box,
+                      iterations=state.iterations, score=state.score, lost=False)
+
+
+def test_segment_point_does_not_follow_the_ellipse(ball_scene):
+    """The visible-hand centre of the tracker's 2.5-sigma region moves with the ellipse when it
+    sits on one side of the hand; the whole segment's centre (hand posterior over a 4-sigma
+    window) stays at the visible cap's centre, on the ray through the ball's centre."""
+    from demograsp.tracking.stereo import dense_hand_points, hand_centroid_3d, \
+        segment_hand_point
+    from test_stereo_tracker import RADIUS
+
+    cam, p_true, (left, _right), gray, tr, st = ball_scene
+    guess = float(st.left.center[0] - st.right.center[0])
+    sd = float(np.sqrt(np.linalg.eigvalsh(st.left.cov).max()))
+    ang = np.random.default_rng().uniform(0, 2 * np.pi)
+    shift = 1.2 * sd * np.array([np.cos(ang), np.sin(ang)])
+    seg, vis = [], []
+    for s in (np.zeros(2), shift):
+        state = _shifted(st.left, s)
+        _pts, p, _cov, _pv = segment_hand_point(gray[0], gray[1], left, state, tr.left_tracker,
+                                                cam, guess, return_cov=True)
+        X, w = dense_hand_points(gray[0], gray[1], state, cam, guess)
+        seg.append(p)
+        vis.append(hand_centroid_3d(X, w))
+    moved_vis = np.linalg.norm(vis[1] - vis[0])
+    moved_seg = np.linalg.norm(seg[1] - seg[0])
+    assert moved_vis > 0.006, moved_vis
+    assert moved_seg < 0.4 * moved_vis and moved_seg < 0.004, (moved_seg, moved_vis)
+    ray = p_true / np.linalg.norm(p_true)
+    d = seg[0] - p_true
+    assert -RADIUS < d @ ray < -0.2 * RADIUS
+    assert np.linalg.norm(d - (d @ ray) * ray) < 0.005
+
+
+def test_segment_point_drops_points_near_the_table(ball_scene):
+    """`floor`: points less than `above` over a support plane do not count (skin-hued wood
+    passes the hand posterior): a plane through the ball's lower part lifts the centre."""
+    from demograsp.tracking.stereo import segment_hand_point
+
+    cam, p_true, (left, _right), gray, tr, st = ball_scene
+    guess = float(st.left.center[0] - st.right.center[0])
+    up = np.array([0.0, -1.0, 0.0])                    # left camera: y points down
+    cut = float(np.random.default_rng().uniform(-0.01, 0.01))
+    floor = (up, -(p_true @ up) - cut)                 # height 0 at the ball's centre + cut
+    base = segment_hand_point(gray[0], gray[1], left, st.left, tr.left_tracker, cam, guess)
+    pts, p, _cov, _pv = segment_hand_point(gray[0], gray[1], left, st.left, tr.left_tracker,
+                                           cam, guess, floor=floor, above=0.0,
+                                           return_cov=True)
+    assert len(pts) > 50
+    assert np.all(pts @ up + floor[1] >= 0.0)
+    assert (p - base) @ up > 0.01
+
+
+def test_hand_point_option_is_checked():
+    from demograsp.tracking.stereo import StereoHandTracker
+
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    with pytest.raises(ValueError, match="hand_point"):
+        StereoHandTracker(cam, hand_point="palm")
+
+
+def test_principal_frame_recovers_a_hand_clouds_axes():
+    """A flat elongated cloud (fingers x longest, palm normal z thinnest) in a random
+    orientation: the frame's axes are the cloud's, x signed against the viewing direction
+    and z along it, right-handed."""
+    from scipy.spatial.transform import Rotation
+
+    from demograsp.tracking.stereo import principal_frame
+
+    rng = np.random.default_rng()
+    R = Rotation.random(random_state=rng).as_matrix()
+    pts = rng.normal(0, 1, (4000, 3)) * np.array([0.05, 0.025, 0.008])
+    X = pts @ R.T
+    view = rng.normal(0, 1, 3)
+    view /= np.linalg.norm(view)
+    F = principal_frame(np.cov(X.T), view)
+    assert np.allclose(F.T @ F, np.eye(3), atol=1e-9) and np.linalg.det(F) > 0
+    for j in (0, 2):
+        assert abs(F[:, j] @ R[:, j]) > 0.99
+    assert F[:, 0] @ view <= 0 and F[:, 2] @ view >= 0
+    assert np.isnan(principal_frame(np.full((3, 3), np.nan), view)).all()
+
+
+def test_segment_offset_turns_with_the_cloud(ball_scene):
+    """`offset_frame`: the offset is added in the segment's principal frame (for a ball the
+    axes are arbitrary but orthonormal: the point moves by exactly the offset's length)."""
+    from demograsp.tracking.stereo import segment_hand_point
+
+    cam, _p, (left, _right), gray, tr, st = ball_scene
+    guess = float(st.left.center[0] - st.right.center[0])
+    off = np.random.default_rng().uniform(-0.03, 0.03, 3)
+    base = segment_hand_point(gray[0], gray[1], left, st.left, tr.left_tracker, cam, guess)
+    moved = segment_hand_point(gray[0], gray[1], left, st.left, tr.left_tracker, cam, guess,
+                               offset_frame=off)
+    assert np.isclose(np.linalg.norm(moved - base), np.linalg.norm(off), atol=1e-9)
+
+
+def test_studio_hints_reach_the_tracker():
+    """The studio's recording.json hints parse and become tracker keywords (offline and live
+    read them alike); a bad hand point or offset names the field."""
+    from demograsp.errors import RecordingError
+    from demograsp.synth.studio import studio_tracking_hints
+    from demograsp.tracking.stereo import (StereoHandTracker, hint_tracker_kwargs,
+                                           tracking_hints)
+
+    h = tracking_hints({"tracking": studio_tracking_hints()})
+    kw = hint_tracker_kwargs(h)
+    assert kw["hand_point"] == "segment" and kw["correspondence"] == "dense"
+    tr = StereoHandTracker(StereoCamera.ideal((320, 240), 60.0, 0.10), **kw)
+    assert tr.hand_point == "segment" and tr.table_z == 0.0
+    assert np.allclose(tr.hand_offset, h["palm_offset_hand"])
+    assert np.allclose(tr.hand_offset_ref, h["palm_offset_hand_ref_left"])
+    with pytest.raises(RecordingError, match="hand_point"):
+        tracking_hints({"tracking": {"hand_point": "palm"}})
+    with pytest.raises(RecordingError, match="palm_offset_hand"):
+        tracking_hints({"tracking": {"palm_offset_hand": [0.0, 1.0]}})
+
+
+def test_carry_pair_offset_feeds_the_pairs_point_to_a_lone_view():
+    """Where one view tracks alone its input is its centre plus the last both-view (measured -
+    centre) difference; both-view frames, lost frames and centroid pairing are unchanged."""
+    from demograsp.tracking.stereo import carry_pair_offset
+
+    rng = np.random.default_rng()
+    n = 60
+    c = rng.uniform(50, 250, (n, 2))
+    d = rng.normal(0, 5, (n, 2))
+    m = c + d
+    lost_this = np.zeros(n, bool)
+    lost_other = np.zeros(n, bool)
+    a = int(rng.integers(5, 40))
+    lost_other[a:a + 4] = True                        # this view alone for 4 frames
+    lost_this[a + 10:a + 12] = True                   # this view lost: untouched
+    m_alone = m.copy()
+    m_alone[a:a + 4] = c[a:a + 4]                     # what track_recording had fed
+    out = carry_pair_offset(c, m_alone, lost_this, lost_other)
+    assert np.allclose(out[a:a + 4], c[a:a + 4] + d[a - 1])
+    keep = np.ones(n, bool)
+    keep[a:a + 4] = False
+    assert np.array_equal(out[keep], m_alone[keep])
+    assert np.array_equal(carry_pair_offset(c, c, lost_this, lost_other), c)
+    assert np.array_equal(carry_pair_offset(c, m_alone, lost_this, lost_other, max_gap=0),
+                          m_alone)

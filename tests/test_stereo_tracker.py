@@ -393,3 +393,82 @@ def test_rescue_restarts_em_around_a_view_whose_score_dropped(scene):
     assert tr.rescues == 1 and fixed.score > bad.score
     assert np.linalg.norm(fixed.center - truth) < 3.0
     assert lt.state_ is fixed and not fixed.lost
+
+
+def _state_on(tracker, frame, uv):
+    st = tracker.relocate(frame, uv)
+    assert not st.lost
+    return st
+
+
+@pytest.mark.parametrize("gate", [True, False])
+def test_single_view_far_from_the_last_point_is_not_believed(scene, gate):
+    """Left lost, the right tracker re-acquired on a second skin-coloured ball 40 cm away
+    (as the demo's tracker did on the demonstrator's neck): with `last_gate` the lone view
+    is out of `max_speed` reach of the last accepted 3D point, so both views are reported
+    lost instead of feeding a wrong ray to the filter; without it the far view is kept."""
+    import copy
+
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng()
+    tr = StereoHandTracker(cam, filter=False, last_gate=gate, rescue=False)
+    run(tr, frames[:30])
+    k = 30
+    other = path[k] + np.array([rng.choice([-0.4, 0.4]), 0.0, 0.0])
+    left = render_ball(cam, other, "left", frames[k][0], rng)
+    right = render_ball(cam, other, "right", frames[k][1], rng)
+    st_r = _state_on(tr.right_tracker, right, cam.project(other[None], "right")[0])
+    st_l = copy.copy(tr.left_tracker.state_)
+    st_l.lost = True
+    out = tr._combine(st_l, st_r, left, right, reinit=False)
+    assert out.lost_left
+    assert out.lost_right == gate
+    # the ball where the track is stays believable in a single view
+    near = _state_on(tr.right_tracker, right, cam.project(path[k][None], "right")[0])
+    tr2 = StereoHandTracker(cam, filter=False, last_gate=gate, rescue=False)
+    run(tr2, frames[:30])
+    out2 = tr2._combine(st_l, near, left, right, reinit=False)
+    assert out2.lost_left and not out2.lost_right
+
+
+@pytest.mark.parametrize("gate", [True, False])
+def test_inconsistent_pair_drops_the_view_out_of_reach(scene, gate):
+    """No filter (offline tracking) and the two views disagree: the view whose centre lies
+    out of reach of the last accepted 3D point goes (`last_gate`), even when it scores
+    higher; without the gate the lower score goes."""
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng()
+    tr = StereoHandTracker(cam, filter=False, last_gate=gate, rescue=False)
+    run(tr, frames[:30])
+    k = 30
+    other = path[k] + np.array([0.0, rng.choice([-0.3, 0.3]), 0.0])
+    left = render_ball(cam, other, "left", frames[k][0], rng)
+    right = render_ball(cam, other, "right", frames[k][1], rng)
+    st_l = _state_on(tr.left_tracker, left, cam.project(other[None], "left")[0])
+    st_r = _state_on(tr.right_tracker, right, cam.project(path[k][None], "right")[0])
+    st_l.score, st_r.score = 0.9, 0.7
+    out = tr._combine(st_l, st_r, left, right, reinit=False)
+    assert out.lost_left == gate and out.lost_right != gate
+    assert tr._jumped == [gate, False]
+
+
+def test_reseed_of_a_jumped_view_keeps_its_model(scene):
+    """A view dropped for jumping out of reach is re-seeded with EM from the epipolar match
+    and its existing model (a new model from the match could stick to a skin-hued object);
+    any other lost view gets a new model from the matched region, as before."""
+    from demograsp.tracking.stereo import _LazyGray
+
+    cam, path, frames, bg = scene
+    for jumped in (True, False):
+        tr = StereoHandTracker(cam, filter=True, seed=0)
+        run(tr, frames[:20])
+        model = tr.right_tracker.model_.copy()
+        k = 20
+        good = tr.left_tracker.update(frames[k][0])
+        tr._jumped = [False, jumped]
+        st = tr._reseed(1, good, _LazyGray(*frames[k]), frames[k][1])
+        assert st is not None and not st.lost
+        truth = cam.project(path[k][None], "right")[0]
+        assert np.linalg.norm(st.center - truth) < 3.0
+        assert np.array_equal(tr.right_tracker.model_, model) == jumped
+        assert tr._jumped == [False, False]

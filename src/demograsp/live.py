@@ -166,10 +166,10 @@ def track_stream(stereo: StereoSource, camera: StereoCamera,
 
     from tqdm import tqdm
 
-    from demograsp.tracking.stereo import StereoHandTracker
+    from demograsp.tracking.stereo import StereoHandTracker, hint_tracker_kwargs
 
     hints = dict(hints or {})
-    kw = {k: hints[k] for k in ("correspondence", "match_search") if k in hints}
+    kw = hint_tracker_kwargs(hints)
     tracker = StereoHandTracker(camera, robot_T_left, features=features, filter=True,
                                 fps=stereo.fps, workspace=hints.get("workspace_robot"), **kw)
     R_robot = (np.eye(4) if robot_T_left is None else np.asarray(robot_T_left, float))[:3, :3]

@@ -284,16 +284,25 @@ def _demo_table(plan: StudioPlan, fps: float) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
-# The studio hand's visible-surface centre (the dense-stereo hand point, `correspondence=
-# "dense"`) -> palm centre, left-camera frame (x right, y down, z forward), metres: the median
-# of truth - filtered track over the frames where both views track, on three studio
-# recordings rendered only to measure it (box seed 11, bottle seed 12, book seed 13, two
-# demonstrations each, 320x240 and 640x480, skin initialisation; never the recordings it is
-# evaluated on; benchmarks/bench_stereo.py). Mostly depth: the palm centre lies on the palm,
-# behind the back of the hand the cameras see. A hand-model calibration like this must be
-# re-measured when the tracker, the pairing or the studio's hand changes (it was
-# (-0.027, -0.021, 0.056) for the NCC "match" pairing).
-HAND_PALM_OFFSET_LEFT = (-0.026, -0.022, 0.039)
+# The studio hand's segment centre (the dense-stereo hand point with `hand_point="segment"`:
+# the 3D centre of the whole hand segment, `tracking.stereo.segment_hand_point`) -> palm
+# centre. Measured on three studio recordings rendered only to measure it (box seed 11,
+# bottle seed 12, book seed 13, two demonstrations each, 320x240 and 640x480, skin
+# initialisation; never the recordings it is evaluated on; benchmarks/bench_stereo.py):
+# - HAND_PALM_OFFSET_SEGMENT: in the segment cloud's principal frame (`principal_frame`: x the
+#   major axis, toward the cameras; z the minor axis, the palm normal, away from them), the
+#   median over the frames of the per-frame segment centre -> truth; applied per frame before
+#   the filter, it turns with the hand (the palm lies behind the knuckles the cameras see);
+# - HAND_PALM_OFFSET_LEFT: what remains after it, left-camera frame (x right, y down,
+#   z forward), the median of truth - filtered track where both views track.
+# A hand-model calibration like this must be re-measured when the tracker, the pairing or
+# the studio's hand changes (a constant offset alone: HAND_PALM_OFFSET_SEGMENT_LEFT for the
+# segment centre, used where the per-frame one turns more than 45 degrees from it; it was
+# (-0.026, -0.022, 0.039) for the step-2-weighted visible-hand centre,
+# `hand_point="visible"`, and (-0.027, -0.021, 0.056) for the NCC "match" pairing).
+HAND_PALM_OFFSET_SEGMENT = (-0.0376, 0.0011, 0.0123)
+HAND_PALM_OFFSET_SEGMENT_LEFT = (-0.0209, -0.0120, 0.0352)   # the constant one, the fallback
+HAND_PALM_OFFSET_LEFT = (-0.0015, -0.0006, 0.0030)
 
 
 def studio_tracking_hints() -> dict:
@@ -302,7 +311,10 @@ def studio_tracking_hints() -> dict:
 
     return {"workspace_robot": [list(r) for r in hand_workspace()],
             "palm_offset_left": list(HAND_PALM_OFFSET_LEFT),
-            "correspondence": "dense", "match_search": 6, "init_wait_frames": 5}
+            "correspondence": "dense", "match_search": 6, "init_wait_frames": 5,
+            "hand_point": "segment", "table_z_robot": scene.TABLE_TOP_Z,
+            "palm_offset_hand": list(HAND_PALM_OFFSET_SEGMENT),
+            "palm_offset_hand_ref_left": list(HAND_PALM_OFFSET_SEGMENT_LEFT)}
 
 
 def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, seed: int = 0,

@@ -46,6 +46,9 @@ recording's own constant offset the dense track is at 0.8-0.9 cm on box and book
 recordings, with one offset measured on other recordings 1.2-1.9 cm (the demonstrator's
 rest pose differs between recordings); an offset predicted from the dense cloud's shape
 (principal axes) did not generalise across recordings (worse than the constant).
+Most of that spread was not pose but where the tracker's ellipse sat on the hand (the
+weighted centre of its region follows it); `hand_point="segment"` (the studio's hint) takes
+the whole hand segment's centre instead (`segment_hand_point`).
 """
 
 from __future__ import annotations
@@ -214,8 +217,8 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
                       camera: StereoCamera, disparity_guess: float,
                       search: int | None = None, block: int | None = None,
                       n_sigma: float = 2.5, step: int | None = None,
-                      mode: str | None = None, gain: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      mode: str | None = None, gain: np.ndarray | None = None,
+                      return_pixels: bool = False):
     """3D points (left camera frame, m) of every pixel of the tracked region with a dense
     disparity, and each one's step-2 tracker weight.
 
@@ -228,7 +231,7 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     `step`-th pixel in x and y gives a point (default 2 from 480 px wide, else 1: the mean
     hardly changes and the points cost 4x less). `gain` (H, W) multiplies each pixel's weight
     (e.g. `background_gain`: pixels that still show the scene as it was before the hand came
-    count little)."""
+    count little). `return_pixels`: also each point's pixel (x, y) in the left image."""
     import cv2
 
     H, W = left_gray.shape[:2]
@@ -239,7 +242,7 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     num = 16 * max(1, int(np.ceil(2 * search / 16.0)))
     lo = max(int(np.floor(disparity_guess)) - num // 2, 0)
     xa = max(x0 - lo - num, 0)
-    empty = (np.zeros((0, 3)), np.zeros(0))
+    empty = (np.zeros((0, 3)), np.zeros(0)) + ((np.zeros((0, 2)),) if return_pixels else ())
     if x1 - x0 < block or y1 - y0 < block or x1 <= xa:
         return empty
     sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=block,
@@ -268,6 +271,8 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     d = disp[sel].astype(np.float64)
     Z = fb / d
     X = np.c_[(xx[sel] - K[0, 2]) * Z / K[0, 0], (yy[sel] - K[1, 2]) * Z / K[1, 1], Z]
+    if return_pixels:
+        return X, w[sel].astype(np.float64), np.c_[xx[sel], yy[sel]].astype(np.float64)
     return X, w[sel].astype(np.float64)
 
 
@@ -309,6 +314,142 @@ def hand_centroid_3d(points: np.ndarray, weights: np.ndarray, prior: np.ndarray 
             D = X - p
             return p, (D * k[:, None]).T @ D / max(float(k.sum()), 1e-12)
     return nan
+
+
+# `segment_hand_point` defaults, measured on studio seeds 11/12/13 (benchmarks/bench_stereo.py):
+# the window (tracker-ellipse sigmas), the hand posterior a pixel needs and the ball (m)
+SEGMENT_SIGMAS = 4.0
+SEGMENT_POSTERIOR = 0.5
+SEGMENT_RADIUS = 0.15
+# how fast (m/s) the per-frame `hand_offset` vector may turn (`StereoHandTracker`)
+HAND_OFFSET_RATE = 0.075
+# the cloud's axes count where its covariance eigenvalues differ by this factor
+HAND_AXES_RATIO = 1.5
+# farther than this (degrees) from `hand_offset_ref` the per-frame offset is not believed
+HAND_OFFSET_MAX_DEG = 45.0
+SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as table
+
+
+def hand_posterior_image(tracker: EMShiftTracker, frame_bgr: np.ndarray,
+                         box: tuple[int, int, int, int]) -> np.ndarray | None:
+    """P(hand | feature bin) of every pixel of `box` (x0, y0, x1, y1), averaged over 3x3
+    (float32, box shape), from the tracker's start-frame hand-vs-surroundings histograms
+    (`EMShiftTracker.hand_prob_`); None when the tracker has none.
+
+    Why: the step-2 weights sqrt(model / r) are relative to the current region's own
+    histogram, so which hand pixels count changes with where the ellipse sits on the hand;
+    the posterior is fixed at the start and means the same in every frame."""
+    import cv2
+
+    prob = getattr(tracker, "hand_prob_", None)
+    if prob is None:
+        return None
+    bins = tracker.fx.bin_image(frame_bgr, box, 1)
+    p = np.asarray(prob, np.float32)[bins]
+    return cv2.blur(p, (3, 3), borderType=cv2.BORDER_REPLICATE)
+
+
+def principal_frame(cov: np.ndarray, view_dir: np.ndarray, reference: np.ndarray | None = None,
+                    min_ratio: float = 1.0) -> np.ndarray:
+    """3x3 rotation (columns x, y, z) of a hand cloud's principal axes: x the major axis
+    (along the fingers), pointing against `view_dir` (camera -> hand: the demonstrator
+    reaches toward the cameras), z the minor axis (the palm normal), pointing along
+    `view_dir` (the cameras see the back of the hand), y = z x x. With `reference` (the last
+    frame's frame) the signs follow it instead (a hand turned sideways makes the view rule
+    ambiguous). NaN for a degenerate cloud, or when an axis is not defined: an eigenvalue
+    ratio (major / middle or middle / minor) below `min_ratio`."""
+    C = np.asarray(cov, float)
+    if not np.all(np.isfinite(C)):
+        return np.full((3, 3), np.nan)
+    ev, V = np.linalg.eigh(C)
+    if ev[2] < min_ratio * ev[1] or ev[1] < min_ratio * max(ev[0], 1e-30):
+        return np.full((3, 3), np.nan)
+    v = np.asarray(view_dir, float)
+    if reference is not None and np.all(np.isfinite(reference)):
+        ref = np.asarray(reference, float)
+        x = V[:, 2] if V[:, 2] @ ref[:, 0] >= 0 else -V[:, 2]
+        z = V[:, 0] if V[:, 0] @ ref[:, 2] >= 0 else -V[:, 0]
+    else:
+        x = V[:, 2] if V[:, 2] @ v <= 0 else -V[:, 2]
+        z = V[:, 0] if V[:, 0] @ v >= 0 else -V[:, 0]
+    y = np.cross(z, x)
+    n = np.linalg.norm(y)
+    if n < 1e-9:
+        return np.full((3, 3), np.nan)
+    y /= n
+    return np.c_[x, y, np.cross(x, y)]
+
+
+def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: np.ndarray,
+                       state: TrackState, tracker: EMShiftTracker, camera: StereoCamera,
+                       disparity_guess: float, prior: np.ndarray | None = None,
+                       search: int | None = None, sigmas: float = SEGMENT_SIGMAS,
+                       posterior: float = SEGMENT_POSTERIOR, radius: float = SEGMENT_RADIUS,
+                       visible_radius: float = 0.12, gain: np.ndarray | None = None,
+                       floor: tuple[np.ndarray, float] | None = None,
+                       above: float = SEGMENT_ABOVE_TABLE,
+                       offset_frame: np.ndarray | None = None, return_cov: bool = False):
+    """The 3D centre (left camera frame, m) of the whole visible hand segment, and the
+    visible-hand centre it starts from: the dense points (`dense_hand_points`) of a window
+    `sigmas` tracker-sigmas wide; the visible-hand centre is `hand_centroid_3d` over the
+    points of the tracker's 2.5-sigma ellipse with their step-2 weights (times `gain`) in a
+    ball of `visible_radius` from `prior` (the last frame's visible centre); the segment
+    centre a mean shift from there, in a ball of `radius`, over the points whose pooled hand
+    posterior (`hand_posterior_image`) is at least `posterior`, each counted once.
+    `offset_frame` (3,): a hand-model offset in the segment's principal frame
+    (`principal_frame` of its points in the ball) added to the centre: the palm centre moves
+    with the hand's orientation, a constant camera-frame offset does not.
+    `floor` (n, d): a point's height over the table is n . p + d (left frame); points less
+    than `above` over it are the table, not the hand (skin-hued wood passes the posterior).
+    Returns the segment centre, or with `return_cov` (qualifying points (N, 3), segment
+    centre, their 3x3 covariance in the ball, visible centre); NaN where too few points
+    qualify (the segment centre is the visible one when too few segment points are left).
+
+    Why: the step-2-weighted centre of the 2.5-sigma region follows where the ellipse sits on
+    the hand (toward the fingers on one recording, the wrist on another), so its offset to
+    the palm centre differed by 2-3 cm between studio recordings; the whole segment's centre
+    keeps a steadier offset (benchmarks/bench_stereo.py). Started from the visible centre
+    each frame, not from its own last value, so it cannot creep along the arm."""
+    from demograsp.tracking.emshift import ellipse_box
+
+    nan3, nan33 = np.full(3, np.nan), np.full((3, 3), np.nan)
+    box = ellipse_box(state.center, state.cov, sigmas, left_gray.shape)
+    post = hand_posterior_image(tracker, left_bgr, box)
+    if post is None:
+        post = np.zeros((box[3] - box[1], box[2] - box[0]), np.float32)
+    wide = TrackState(center=state.center, cov=state.cov, weights=post, region=box,
+                      iterations=state.iterations, score=state.score, lost=state.lost)
+    pts, wp, xy = dense_hand_points(left_gray, right_gray, wide, camera, disparity_guess,
+                                    search=search, n_sigma=sigmas, return_pixels=True)
+    if len(pts) == 0:
+        return (pts, nan3, nan33, nan3) if return_cov else nan3
+    # the visible-hand centre: the tracker's own region, ellipse and weights
+    x0, y0, x1, y1 = (int(v) for v in state.region)
+    ix, iy = xy[:, 0].astype(int), xy[:, 1].astype(int)
+    ins = (ix >= x0) & (ix < x1) & (iy >= y0) & (iy < y1)
+    d = xy - np.asarray(state.center, float)
+    ins &= np.einsum("ni,ij,nj->n", d, np.linalg.inv(state.cov), d) < 2.5 ** 2
+    hw = np.asarray(state.weights)
+    wv = np.zeros(len(pts))
+    ok = ins & (iy - y0 < hw.shape[0]) & (ix - x0 < hw.shape[1])
+    wv[ok] = hw[iy[ok] - y0, ix[ok] - x0]
+    if gain is not None:
+        wv[ok] *= np.asarray(gain)[iy[ok], ix[ok]]
+    p_vis, cov_vis = hand_centroid_3d(pts, wv, prior, radius=visible_radius, return_cov=True)
+    if not np.all(np.isfinite(p_vis)):
+        return (pts[:0], nan3, nan33, nan3) if return_cov else nan3
+    keep = wp >= posterior
+    if floor is not None:
+        keep &= pts @ np.asarray(floor[0], float) + float(floor[1]) >= above
+    seg = pts[keep]
+    p, cov = hand_centroid_3d(seg, np.ones(len(seg)), p_vis, radius=radius, return_cov=True)
+    if not np.all(np.isfinite(p)):
+        return (pts[wv > 0], p_vis, cov_vis, p_vis) if return_cov else p_vis
+    if offset_frame is not None:
+        R = principal_frame(cov, p / np.linalg.norm(p))
+        if np.all(np.isfinite(R)):
+            p = p + R @ np.asarray(offset_frame, float).reshape(3)
+    return (seg, p, cov, p_vis) if return_cov else p
 
 
 def background_gain(gray: np.ndarray, background: np.ndarray, known: np.ndarray,
@@ -413,6 +554,19 @@ class StereoHandTracker:
     off -> on: box 640 1.41/2.2 -> 1.00/3.6, 320 1.76/4.8 -> 1.47/3.5; book 640 1.51/2.7 ->
     1.88/3.4, 320 1.62/3.5 -> 1.69/3.3; bottle 640 3.17/12.0 -> 3.18/9.6, 320 3.01/11.7 ->
     3.09/12.1: not a win on the bottle, so not the default.
+    `hand_point` (dense only): "visible" tracks that centre of the tracker's region; "segment"
+    the 3D centre of the whole hand segment (`segment_hand_point`: dense points of a 4-sigma
+    window with hand posterior >= 0.5, started at the visible centre, points less than 2 cm
+    above the table at `table_z` (robot frame) left out), whose offset to the palm centre
+    varies less between recordings; `hand_offset` (3,) adds a hand-model offset in the
+    segment's principal frame (`principal_frame`) every frame, turned at most
+    `HAND_OFFSET_RATE` m/s (the cloud's axes can swap between frames). Studio, skin init,
+    filtered RMSE cm (4 filter seeds) with the offsets of seeds 11/12/13 (bench_stereo),
+    visible -> segment -> segment + hand_offset, 640: box1 1.51 -> 1.42 -> 1.41, box11 1.38
+    -> 1.12 -> 0.99, book4 1.45 -> 1.19 -> 0.73, book13 2.40 -> 1.11 -> 0.75, bottle3 2.90
+    -> 2.12 -> 2.23, bottle12 4.12 -> 3.61 -> 3.45; 320: box1 1.86 -> 1.37 -> 0.99, box11
+    2.06 -> 1.11 -> 1.08, book4 1.55 -> 1.24 -> 0.99, book13 1.91 -> 1.41 -> 1.24, bottle3
+    2.77 -> 2.31 -> 2.50, bottle12 3.47 -> 2.52 -> 2.30.
     A view lost (or dropped as inconsistent) for `reseed_after` frames while the other tracks
     is re-seeded: the good view's hand region is searched along the epipolar line in the
     lost view (`epipolar_box`, depths within `reseed_depth` of the filter's estimate) and the
@@ -435,6 +589,28 @@ class StereoHandTracker:
     Measured and dropped: a second EM start from a constant-velocity 3D prediction (bottle12
     320 4.19 -> 4.54 cm: the dense 3D points follow the drifting trackers, so their velocity
     points the wrong way).
+    `last_gate` (default on): 2D positions are checked against the last accepted 3D point
+    (projected; reach in px = `max_speed` x time since + 5 cm, `_reach_px`). Why (demo
+    bottle, 320x240): a lost view's own search re-acquired the demonstrator's neck ~150 px
+    away, scoring higher (0.72) than the hand (0.55-0.62), so the lower-scoring, correct view
+    was dropped and the neck's single ray steered the filter (9-12 cm). Now, with no filter
+    in the loop (offline tracking), of two inconsistent views the one out of reach goes
+    (else the lower score, as before); a view tracking alone out of reach is not believed
+    (both lost); and a view dropped for such a jump is re-seeded with its own model (EM
+    from the epipolar match, `relocate`) -- a new model from the match had stuck on the
+    bottle's cap. Filtered RMSE cm / worst frame cm / frames > 5 cm, off -> on, same run,
+    studio hints with `hand_point="segment"`: demo bottle 2.46/11.8/55 -> 2.19/11.1/28,
+    bottle3 320 2.00/10.4/7 -> 1.84/5.7/5 (with the visible-hand point, 3 filter seeds:
+    3.00/11.1/74 -> 2.65/11.2/49 and 2.83/8.5/13.3 -> 2.76/7.8/9.3); every other studio
+    recording (both sizes) and the demo box / book unchanged to the digit; `demograsp demo`
+    bottle track 2.95/12.4 -> 2.74/12.4 cm, 10/10 everywhere. Measured and dropped: the same re-seed with the old model for
+    every lost view (book13 640 1.48 -> 2.75 cm, box1 320 1.81 -> 11.1 cm); a search window
+    around the last point for a lost view's own re-acquisition (demo bottle 3.00 -> 4.16 cm,
+    495 frames > 5 cm); in EMShiftTracker, EM weights damped on pixels unchanged for 4
+    frames (bottle12 640 4.13 -> 4.91 cm: the cap next to the moving hand counts as moving),
+    motion-masked weight peaks as rescue starts (bottle3 640 2.97 -> 3.38 cm), weight peaks
+    within 5 sigmas as rescue starts (bottle12 640 4.13 -> 9.43: the box's print scores
+    0.93), a model damped on the start frame's other skin-coloured blobs (worse everywhere).
     `tracker_kw` / `filter_kw` go to `EMShiftTracker` / `ParticleFilter3D`. The filter's
     `pixel_sigma` follows the centres' measured noise over the last `noise_window` frames
     (`estimate_pixel_noise`) unless `filter_kw` fixes it.
@@ -454,8 +630,12 @@ class StereoHandTracker:
                  reacquire_min: float = 0.45, keep_model_frames: int = 25,
                  static_frames: int = 8, motion_gap: int = 4, dense_radius: float = 0.12,
                  dense_prior: bool = True, background: bool = False,
+                 hand_point: str = "visible", table_z: float | None = None,
+                 hand_offset: tuple | np.ndarray | None = None,
+                 hand_offset_ref: tuple | np.ndarray | None = None,
                  rescue: bool = True,
-                 rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5) -> None:
+                 rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
+                 last_gate: bool = True) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -464,11 +644,26 @@ class StereoHandTracker:
         self.correspondence = correspondence
         self.rescue, self.rescue_ratio = bool(rescue), float(rescue_ratio)
         self.rescue_sigmas = float(rescue_sigmas)
+        self.last_gate = bool(last_gate)
+        self._jumped = [False, False]
         self._score_hist = (deque(maxlen=50), deque(maxlen=50))
         self.rescues = 0
         self.dense_radius = float(dense_radius)
         self.dense_prior = bool(dense_prior)
         self.background = bool(background)
+        if hand_point not in ("visible", "segment"):
+            raise ValueError(f"hand_point must be 'visible' or 'segment', not {hand_point!r}")
+        self.hand_point = hand_point
+        self._vis_last: np.ndarray | None = None
+        self._seg_last: np.ndarray | None = None    # segment centre, before hand_offset
+        self._off_last: np.ndarray | None = None
+        self._R_last: np.ndarray | None = None
+        self.hand_offset_ref = None if hand_offset_ref is None else np.asarray(
+            hand_offset_ref, float).reshape(3)
+        self.hand_offset_rate = HAND_OFFSET_RATE
+        self.table_z = None if table_z is None else float(table_z)
+        self.hand_offset = None if hand_offset is None else np.asarray(hand_offset,
+                                                                       float).reshape(3)
         self._bg: np.ndarray | None = None
         self._bg_known: np.ndarray | None = None
         self._dense_last: np.ndarray | None = None
@@ -549,6 +744,7 @@ class StereoHandTracker:
                 self.last_rejection = "hand not re-acquired with the initial models"
                 return self._not_started()
             self._one_lost = [0, 0]
+            self._jumped = [False, False]
             self.started = True
             self._both_lost = 0
             self._restarts = 0
@@ -574,6 +770,7 @@ class StereoHandTracker:
         for q in self._recent:
             q.clear()
         self._one_lost = [0, 0]
+        self._jumped = [False, False]
         self._last_p, self._since_p, self._jumps = None, 0, 0
         self._outside = 0
         self.started = True
@@ -645,6 +842,19 @@ class StereoHandTracker:
         self._jumps += 1
         return False
 
+    def _reach_px(self, view: int, uv: np.ndarray) -> tuple[float, float]:
+        """(distance in px of `uv` from the last accepted 3D point's projection in `view`,
+        the reach in px that `max_speed` allows since then, as `_plausible` does in 3D)."""
+        p = np.asarray(self._last_p, float)
+        proj = self.camera.project(p[None], ("left", "right")[view])[0]
+        if view == 1:
+            p = self.camera.R @ p + np.asarray(self.camera.T, float).ravel()
+        K = self.camera.K1 if view == 0 else self.camera.K2
+        if not (np.all(np.isfinite(proj)) and p[2] > 0):
+            return 0.0, np.inf
+        reach = (self.max_speed * self._since_p / self.fps + 0.05) * float(K[0, 0]) / p[2]
+        return float(np.hypot(*(np.asarray(uv, float) - proj))), float(reach)
+
     def _reseed(self, view: int, good: TrackState, gray: "_LazyGray",
                 frame: np.ndarray) -> TrackState | None:
         """Search the good view's hand region along its epipolar line in the lost view (depths
@@ -663,6 +873,15 @@ class StereoHandTracker:
             return None
         tracker = self.left_tracker if view == 0 else self.right_tracker
         assert tracker is not None
+        if self._jumped[view]:
+            # the view had jumped onto a far distractor: its model is still the hand's, and a
+            # new one from the match (which may overlap a skin-hued object) could stick there
+            st = tracker.relocate(frame, m[0])
+            if st.lost or st.score < self.reacquire_min:
+                return None
+            tracker.accept(st)
+            self._jumped[view] = False
+            return st
         try:
             st = tracker.start(frame, center=m[0], cov=good.cov)
         except ValueError:
@@ -786,6 +1005,48 @@ class StereoHandTracker:
             self._static = 0
             self.static_restarts += 1
 
+    def _segment_point(self, gray: "_LazyGray", left: np.ndarray, st_l: TrackState,
+                       guess: float, search: int | None, prior: np.ndarray | None,
+                       gain: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`hand_point="segment"`: (dense points, `segment_hand_point`, its points' 3x3
+        covariance), in place of the visible-hand centre of the tracker's region; the visible
+        centre is kept as the next frame's start (`prior` None: start afresh)."""
+        assert self.left_tracker is not None
+        vis_prior = self._vis_last if prior is not None else None
+        pts, p, cov, self._vis_last = segment_hand_point(
+            gray[0], gray[1], left, st_l, self.left_tracker, self.camera, guess, vis_prior,
+            search=search, visible_radius=self.dense_radius, gain=gain, return_cov=True,
+            floor=None if self.table_z is None else (self.robot_T_left[2, :3],
+                                                     self.robot_T_left[2, 3] - self.table_z))
+        self._seg_last = p                   # the next frame's depth guess: without the offset
+        if self.hand_offset is not None and np.all(np.isfinite(p)):
+            R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=HAND_AXES_RATIO)
+            if np.all(np.isfinite(R)):
+                self._R_last = R
+            off = R @ self.hand_offset if np.all(np.isfinite(R)) else self._off_last
+            ref = self.hand_offset_ref
+            if off is not None and ref is not None and float(off @ ref) < np.cos(np.radians(
+                    HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
+                off = ref        # the cloud's axes are not the hand's (a flat or turned hand)
+            if off is not None and prior is not None and self._off_last is not None:
+                # the hand turns smoothly; the cloud's axes can swap from one frame to the next
+                step = off - self._off_last
+                n, top = float(np.linalg.norm(step)), self.hand_offset_rate / self.fps
+                off = self._off_last + (step * (top / n) if n > top else step)
+            if off is not None:
+                p = p + off
+            self._off_last = off
+        v = self._vis_last
+        if np.all(np.isfinite(v)) and v[2] > 0:
+            # the visible centre off the tracked ellipse (2.5 sigma): not believed (the segment
+            # centre itself may lie outside it: the palm behind the knuckles)
+            h = self.camera.K1 @ v
+            dv = h[:2] / h[2] - st_l.center
+            if float(dv @ np.linalg.inv(st_l.cov) @ dv) > 2.5 ** 2:
+                p = np.full(3, np.nan)
+        return pts, p, cov
+
     def _combine(self, st_l: TrackState, st_r: TrackState, left: np.ndarray,
                  right: np.ndarray, reinit: bool) -> StereoState:
         gray = _LazyGray(left, right)          # converted only if a match needs it
@@ -808,7 +1069,22 @@ class StereoHandTracker:
                     drop_left = d_l > d_r
                 else:
                     drop_left = st_l.score < st_r.score
+                    if self.last_gate and self._last_p is not None:
+                        # no filter (offline tracking): a view out of reach of the last
+                        # accepted 3D point (a far blob re-acquired) goes, else the lower score
+                        far = [off > reach for off, reach in (self._reach_px(0, st_l.center),
+                                                              self._reach_px(1, st_r.center))]
+                        if far[0] != far[1]:
+                            drop_left = far[0]
+                            self._jumped[0 if drop_left else 1] = True
                 lost_l, lost_r = (True, lost_r) if drop_left else (lost_l, True)
+        if self.last_gate and lost_l != lost_r and self._last_p is not None:
+            # one view alone: it must lie within reach (max_speed) of the last accepted point,
+            # or a far skin blob it re-acquired would steer the filter through its single ray
+            v = 1 if lost_l else 0
+            off, reach = self._reach_px(v, (st_l, st_r)[v].center)
+            if off > reach:
+                lost_l = lost_r = True
         # a view lost while the other tracks well is re-seeded through the epipolar geometry
         self._one_lost = [self._one_lost[0] + 1 if (lost_l and not lost_r) else 0,
                           self._one_lost[1] + 1 if (lost_r and not lost_l) else 0]
@@ -823,6 +1099,7 @@ class StereoHandTracker:
                         st_r, lost_r = new, False
                     self._one_lost[v] = 0
                     self.reseeds += 1
+        self._jumped = [self._jumped[0] and lost_l, self._jumped[1] and lost_r]
         uv_l, uv_r = st_l.center, st_r.center
         matched, mscore, matched_l, dcov = None, float("nan"), None, None
         if self.correspondence == "match" and not lost_l and not lost_r:
@@ -842,10 +1119,14 @@ class StereoHandTracker:
             if self.background and self._bg is not None and self._bg_known is not None \
                     and self._bg.shape == gray[0].shape:
                 gain = background_gain(gray[0], self._bg, self._bg_known, st_l.region)
-            pts, wts = dense_hand_points(gray[0], gray[1], st_l, self.camera, guess,
-                                         search=search, gain=gain)
-            p3, dcov = hand_centroid_3d(pts, wts, prior, radius=self.dense_radius,
-                                        return_cov=True)
+            if self.hand_point == "segment":   # the whole hand segment's 3D centre
+                pts, p3, dcov = self._segment_point(gray, left, st_l, guess, search, prior,
+                                                    gain)
+            else:
+                pts, wts = dense_hand_points(gray[0], gray[1], st_l, self.camera, guess,
+                                             search=search, gain=gain)
+                p3, dcov = hand_centroid_3d(pts, wts, prior, radius=self.dense_radius,
+                                            return_cov=True)
             if np.all(np.isfinite(p3)) and p3[2] > 0:
                 # a rectified pair (dense needs one): plain pinhole projections, no distortion
                 hl = self.camera.K1 @ p3
@@ -853,14 +1134,14 @@ class StereoHandTracker:
                 uv3, uv3_r = hl[:2] / hl[2], hr[:2] / hr[2]
                 dv = uv3 - st_l.center
                 inv = np.linalg.inv(st_l.cov)
-                if float(dv @ inv @ dv) > 2.5 ** 2:      # off the tracked hand: not believed
-                    p3 = np.full(3, np.nan)
+                if float(dv @ inv @ dv) > 2.5 ** 2 and self.hand_point != "segment":
+                    p3 = np.full(3, np.nan)          # off the tracked hand: not believed
             if np.all(np.isfinite(p3)) and p3[2] > 0:
                 matched_l, matched = uv3, uv3_r
                 mscore = float(min(1.0, len(pts) / max(float(np.prod(
                     np.shape(st_l.weights))), 1.0)))
                 uv_l, uv_r = matched_l, matched
-                self._dense_last = p3
+                self._dense_last = p3 if self.hand_point != "segment" else self._seg_last
             else:
                 self._dense_last = None
         if lost_l or lost_r:
@@ -1103,6 +1384,32 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     return p_robot, conf, {"pixel_sigma": sigma, "restarts": int(breaks.sum())}
 
 
+def carry_pair_offset(centers: np.ndarray, measured: np.ndarray, lost_this: np.ndarray,
+                      lost_other: np.ndarray, max_gap: int = 25) -> np.ndarray:
+    """One view's filter input (T, 2) where it tracks alone: its tracked centre plus the last
+    (measured - centre) difference of a frame where both views tracked (within `max_gap`
+    frames); elsewhere `measured` as it is.
+
+    Why: with dense pairing the pair fed to the filter is the projection of one 3D point (the
+    hand segment's centre, plus the palm offset), several px from the view's own ellipse
+    centre; a frame with one view lost fed that centre instead, a jump the filter followed
+    along the single ray (studio box1 640: worst frame 3.5 -> 2.3 cm, RMSE 1.29 -> 1.20 over 4
+    filter seeds). With centroid pairing the difference is zero and nothing changes."""
+    c = np.asarray(centers, float)
+    out = np.array(measured, float, copy=True)
+    lt, lo = np.asarray(lost_this, bool), np.asarray(lost_other, bool)
+    d, age = None, 0
+    for i in range(len(c)):
+        if not lt[i] and not lo[i]:
+            diff = out[i] - c[i]
+            d, age = (diff, 0) if np.all(np.isfinite(diff)) else (d, age)
+        elif not lt[i] and lo[i] and d is not None and age < max_gap and np.all(
+                np.isfinite(c[i])):
+            out[i] = c[i] + d
+            age += 1
+    return out
+
+
 def track_recording(path: str | Path, features: str = "color+texture", raw: bool = False,
                     progress: bool = True, smooth: bool = True, keep_states: bool = True,
                     init_frames: int = 5, max_frames: int | None = None,
@@ -1126,7 +1433,9 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     hints may also set `correspondence` ("match": the left hand region found in the right
     image, the same pixels in both views — two centroids of two segmentations differ by
     about a pixel of disparity, several cm in depth; "dense": the 3D centre of the hand's
-    dense-stereo points, the studio's choice), `match_search` and `init_wait_frames`.
+    dense-stereo points, the studio's choice), `match_search`, `init_wait_frames`, `hand_point`
+    ("segment": the whole hand segment's 3D centre, `segment_hand_point`, the studio's
+    choice) and `table_z_robot` (-> `table_z`).
     Other keywords go to `StereoHandTracker`. The filter is fed `left_measured` /
     `right_measured` (the pair actually used; the tracked centres lx, ly / rx, ry stay in
     the CSV as they were).
@@ -1150,9 +1459,8 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             raise ValueError(f"palm_offset must be 'auto', a 3-vector or None, not "
                              f"{palm_offset!r}")
         palm_offset = hints.get("palm_offset_left")
-    for key in ("correspondence", "match_search"):
-        if key in hints:
-            kw.setdefault(key, hints[key])
+    for key, value in hint_tracker_kwargs(hints).items():
+        kw.setdefault(key, value)
     wait_frames = int(hints.get("init_wait_frames", 0))
     tracker = StereoHandTracker(rec.camera, rec.robot_T_left, features=features, filter=False,
                                 fps=rec.fps, workspace=workspace, **kw)
@@ -1209,6 +1517,11 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                 states_l[i], states_r[i] = st.left, st.right
         bar(i + 1)
     bar(None)
+    if tracker.hand_point == "segment":
+        # a view tracked alone gets the point of the pair, not its own centre (measured with
+        # the segment point; on the bundled bottle demo with the visible centre it was worse)
+        ml = carry_pair_offset(cl, ml, lost_l, lost_r)
+        mr = carry_pair_offset(cr, mr, lost_r, lost_l)
     if raw:
         P, conf = Praw.copy(), conf_raw
     else:
@@ -1229,13 +1542,34 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                      states_right=states_r if keep_states else [], raw=raw)
 
 
+def hint_tracker_kwargs(hints: dict) -> dict:
+    """The `StereoHandTracker` keywords a recording's tracking hints set (`tracking_hints`):
+    pairing, search, hand point, table height, hand-frame palm offset (offline and live
+    tracking read them the same way)."""
+    kw = {k: hints[k] for k in ("correspondence", "match_search", "hand_point") if k in hints}
+    if "table_z_robot" in hints:
+        kw["table_z"] = float(hints["table_z_robot"])
+    if "palm_offset_hand" in hints:
+        kw["hand_offset"] = np.asarray(hints["palm_offset_hand"], float)
+    if "palm_offset_hand_ref_left" in hints:
+        kw["hand_offset_ref"] = np.asarray(hints["palm_offset_hand_ref_left"], float)
+    return kw
+
+
 def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     """What a recording says about its own scene for the tracker (`recording.json` key
     `tracking`, all optional): `workspace_robot` [[x0, x1], [y0, y1], [z0, z1]] (where the hand
     can be, robot frame), `palm_offset_left` [dx, dy, dz] (tracked blob centre -> palm centre,
     left-camera frame, m — a hand-model calibration measured on other recordings),
     `correspondence` ("dense"|"match"|"centroid"), `match_search` (px), `init_wait_frames`
-    (frames to collect before skin initialisation, so the hand is found by motion)."""
+    (frames to collect before skin initialisation, so the hand is found by motion),
+    `hand_point` ("visible"|"segment": which dense 3D point is tracked, `StereoHandTracker`),
+    `table_z_robot` (height of the table top in the robot frame, m: `segment_hand_point`
+    leaves out points just above it), `palm_offset_hand` [dx, dy, dz] (segment centre -> palm
+    centre in the segment's principal frame, m, `hand_point="segment"` only: applied per
+    frame before the filter; `palm_offset_left` is then what remains),
+    `palm_offset_hand_ref_left` [dx, dy, dz] (the constant segment-centre -> palm offset, left
+    frame, m: used where the per-frame one turns more than `HAND_OFFSET_MAX_DEG` from it)."""
     from demograsp.errors import RecordingError
 
     h = (meta or {}).get("tracking") or {}
@@ -1253,6 +1587,24 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
         if off.shape != (3,):
             raise RecordingError("tracking.palm_offset_left must be [dx, dy, dz]", source)
         out["palm_offset_left"] = off
+    if out.get("hand_point", "visible") not in ("visible", "segment"):
+        raise RecordingError("tracking.hand_point must be 'visible' or 'segment'", source)
+    if "palm_offset_hand" in out:
+        off = np.asarray(out["palm_offset_hand"], float)
+        if off.shape != (3,):
+            raise RecordingError("tracking.palm_offset_hand must be [dx, dy, dz]", source)
+        out["palm_offset_hand"] = off
+    if "palm_offset_hand_ref_left" in out:
+        off = np.asarray(out["palm_offset_hand_ref_left"], float)
+        if off.shape != (3,):
+            raise RecordingError("tracking.palm_offset_hand_ref_left must be [dx, dy, dz]",
+                                 source)
+        out["palm_offset_hand_ref_left"] = off
+    if "table_z_robot" in out:
+        try:
+            out["table_z_robot"] = float(out["table_z_robot"])
+        except (TypeError, ValueError):
+            raise RecordingError("tracking.table_z_robot must be a number (m)", source) from None
     return out
 
 
