@@ -12,6 +12,10 @@ held-out voice (`train_voices_for`), and tested on this fold's: no voice or spea
 variant of one, is ever both trained on and tested on. `--no-extra` trains on the studio voices
 only (the setup before the training-only voices). The pocketsphinx grammar back-end needs
 no training and runs on the same tracks. A hit = the right word within ±0.25 s of its onset.
+`classifier-tta` evaluates the fold's classifier with its probabilities averaged over
+frequency warps (`--warps`); `--lifter 0` turns the cepstral lifter of the features off;
+`--train-clips NPZ` trains on other training-only voices. The error lines say which keyword
+of which voice was heard as which word (or missed) and which spoken word raised a false alarm.
 
     python benchmarks/bench_speech.py [--quick] [--json OUT] [--methods classifier,sphinx]
 """
@@ -60,6 +64,10 @@ def voice_tags(voice: str) -> set[str]:
     if voice.startswith(("flite-", "xf-")):
         base = voice.split("-")[1]
         return {f"flite:{'kal' if base.startswith('kal') else base}"}
+    if voice.startswith("xv-"):                                  # xv-<festival voice>-d<stretch>
+        base = voice[3:].rsplit("-d", 1)[0]
+        # festival's kal and slt are the speakers of flite's kal and slt voices
+        return {f"flite:{base}"} if base in ("kal", "slt") else {f"festival:{base}"}
     return {f"spk:{voice}"}
 
 
@@ -105,10 +113,26 @@ def score(found: list[S.Word], truth: list[dict]) -> dict:
         else:
             fp += 1
     kw = [i for i, e in enumerate(truth) if e["word"] in ("start", "stop")]
+    # what each error was: a keyword heard as another word, or missed; a false alarm on which
+    # spoken word
+    conf = []
+    for w in found:
+        near = [e for e in truth if abs(e["onset_s"] - w.onset_s) <= TOL_S]
+        if not any(e["word"] == w.word for e in near):
+            e = near[0] if near else None
+            conf.append((e["word"] if e else "-", _kind(e["voice"]) if e else "-", w.word))
+    for i in kw:
+        if i not in used and not any(c[0] == truth[i]["word"] for c in conf):
+            conf.append((truth[i]["word"], _kind(truth[i]["voice"]), "missed"))
     real_stop = [i for i in kw if truth[i]["voice"].startswith("sc-")]
     return {"tp": tp, "fp": fp, "fn": len([i for i in kw if i not in used]), "errs": errs,
+            "confusions": conf,
             "real_stop": len(real_stop), "real_stop_hit": len([i for i in real_stop
                                                                if i in used])}
+
+
+def _kind(voice: str) -> str:
+    return "real" if voice.startswith("sc-") else voice
 
 
 def interval_hits(intervals: list[S.Interval], truth: list[dict]) -> tuple[int, int, int]:
@@ -147,6 +171,19 @@ def summarise(rows: list[dict]) -> dict:
             "keywords": tp + fn}
 
 
+def detect(audio: np.ndarray, method: str, models: dict, args) -> list[S.Word]:
+    """method: "sphinx", "classifier", "classifier-tNN" (the fold's classifier with threshold
+    NN / 100 instead of 0.7) or "classifier-tta" (its probabilities averaged over the
+    frequency warps `--warps`)."""
+    if method.startswith("classifier-t") and method[12:].isdigit():  # classifier-t50: 0.50
+        return S.detect_words(audio, S.SR, model=models.get("classifier"),
+                              threshold=int(method[12:]) / 100)
+    if method == "classifier-tta":
+        return S.detect_words(audio, S.SR, model=models.get("classifier"),
+                              warps=tuple(float(w) for w in args.warps.split(",")))
+    return S.detect_words(audio, S.SR, method=method, model=models.get(method))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 folds, 2 tracks per SNR")
@@ -161,12 +198,18 @@ def main(argv=None) -> int:
                     help="vocal-tract-length warp range of the training tracks")
     ap.add_argument("--rate-jitter", type=float, default=0.2)
     ap.add_argument("--hidden", type=int, default=128)
+    ap.add_argument("--lifter", type=int, default=0,
+                    help="cepstral lifter of the classifier's features (0 = none)")
     ap.add_argument("--focus-share", type=float, default=0.4,
                     help="share of training tracks spoken by the fold's studio voices and "
                          "real speakers only (as make_model.py does with all of them)")
     ap.add_argument("--no-extra", action="store_true",
                     help="train folds on the 8 studio voices + real speakers only (the old "
                          "setup), not also on the training-only voices of train_clips.npz")
+    ap.add_argument("--train-clips", metavar="NPZ",
+                    help="training-only voices from this file (default: the bundled one)")
+    ap.add_argument("--warps", default="0.9,1.0,1.1",
+                    help="frequency warps averaged by the classifier-tta method")
     ap.add_argument("--no-shipped", action="store_true",
                     help="skip the (not held-out) evaluation of the shipped model")
     ap.add_argument("--model", metavar="NPZ", help="evaluate this model as 'shipped*' "
@@ -181,7 +224,7 @@ def main(argv=None) -> int:
     n_train = args.train_tracks or (150 if args.quick else 600)
     real = S.load_word_clips(REAL, prefix="sc-") if REAL.is_dir() else {}
     library = {**bundled_clips(), **real}
-    extra = {} if args.no_extra else S.training_clips()
+    extra = {} if args.no_extra else S.training_clips(args.train_clips)
     train_library = {**library, **extra}
     groups = folds(real)
     if args.quick:
@@ -202,11 +245,13 @@ def main(argv=None) -> int:
         train_voices = train_voices_for(test_voices, {v for v, _ in train_library})
         assert not set(train_voices) & set(test_voices)
         models = {}
-        if "classifier" in methods:
+        if any(m.startswith("classifier") for m in methods):
             t0 = time.perf_counter()
             kw = {"vtlp": args.vtlp, "rate_jitter": args.rate_jitter,
                   "hidden": (args.hidden,), "focus_share": args.focus_share,
-                  "focus_voices": [v for v in train_voices if not v.startswith(("xe-", "xf-"))]}
+                  "lifter": args.lifter,
+                  "focus_voices": [v for v in train_voices
+                                   if not v.startswith(("xe-", "xf-", "xv-"))]}
             models["classifier"] = S.train_keyword_model(voices=train_voices,
                                                          clips=train_library, **kw,
                                                          n_tracks=n_train, seed=args.seed + g)
@@ -217,7 +262,7 @@ def main(argv=None) -> int:
                 audio, truth = make_track(rng, fold_words, snr, library, test_voices)
                 for m in methods:
                     t0 = time.perf_counter()
-                    found = S.detect_words(audio, S.SR, method=m, model=models.get(m))
+                    found = detect(audio, m, models, args)
                     sec = time.perf_counter() - t0
                     r = score(found, truth)
                     iv, _ = S.pair_intervals(found)
@@ -228,7 +273,7 @@ def main(argv=None) -> int:
         if g == 0:
             nz, _ = compose_speech_track(60.0, [], snr_db=0.0, rng=rng)
             for m in methods:
-                found = S.detect_words(nz, S.SR, method=m, model=models.get(m))
+                found = detect(nz, m, models, args)
                 noise_only[m] = {"words": len(found), "intervals": len(S.pair_intervals(found)[0])}
         print(f"fold {g + 1}/{len(groups)} done (held out: {', '.join(test_voices[:2])} + "
               f"{len(test_voices) - 2} real speakers)", file=sys.stderr, flush=True)
@@ -272,13 +317,24 @@ def main(argv=None) -> int:
             for (m, snr, g), r in sorted(per_fold.items())))
         for g, grp in enumerate(groups):
             print(f"  fold{g + 1}: {', '.join(grp[:2])} + {len(grp) - 2} real speakers")
+    for m in methods:
+        c: dict[tuple, int] = {}
+        for (mm, snr, g), rs in per_fold.items():
+            for r in rs if mm == m else []:
+                for x in r["confusions"]:
+                    c[(snr,) + tuple(x)] = c.get((snr,) + tuple(x), 0) + 1
+        top = sorted(c.items(), key=lambda kv: -kv[1])[:12]
+        if top:
+            print(f"{m} errors (SNR, said, voice, heard as: count): " + "; ".join(
+                f"{k[0]:g} {k[1]}/{k[2]}->{k[3]}: {n}" for k, n in top))
     print("shipped* = the bundled model on all voices/speakers it was trained on (not held "
           "out); classifier/sphinx rows are held out")
     for m, v in noise_only.items():
         print(f"noise only (60 s pink): {m}: {v['words']} words, {v['intervals']} intervals")
     print(f"training: {n_train} tracks per fold, training-only voices "
           f"{'off' if args.no_extra else 'on'}, vtlp ±{args.vtlp:g}, rate ±{args.rate_jitter:g}, "
-          f"hidden {args.hidden}, focus share {args.focus_share:g}")
+          f"hidden {args.hidden}, focus share {args.focus_share:g}, lifter {args.lifter}, "
+          f"train clips {args.train_clips or 'bundled'}")
     print(f"anchor (20 x rfft 2^20): {anchor_s:.2f} s; classifier training "
           f"{np.mean(t_train) if t_train else 0:.1f} s per fold")
     if args.json:
@@ -289,7 +345,8 @@ def main(argv=None) -> int:
                "folds": groups, "tracks_per_fold_snr": n_tracks, "train_tracks": n_train,
                "recipe": {"extra_voices": not args.no_extra, "vtlp": args.vtlp,
                           "rate_jitter": args.rate_jitter, "hidden": args.hidden,
-                          "focus_share": args.focus_share}}
+                          "focus_share": args.focus_share, "lifter": args.lifter,
+                          "train_clips": args.train_clips, "warps": args.warps}}
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
 

@@ -56,6 +56,55 @@ def test_training_only_voices_are_many_and_not_studio_voices():
     assert {e["voice"] for e in ev} <= set(voices())
 
 
+def test_training_clips_load_from_xz_and_plain_mulaw_alike(tmp_path):
+    import lzma
+
+    rng = np.random.default_rng()
+    lengths = rng.integers(2000, 6000, 3)
+    codes = rng.integers(-127, 128, int(lengths.sum())).astype(np.int8)
+    meta = dict(voices=np.array(["xv-a-d1", "xv-a-d1", "xv-b-d1"]),
+                words=np.array(["start", "stop", "start"]), lengths=lengths)
+    np.savez_compressed(tmp_path / "plain.npz", mulaw=codes, **meta)
+    np.savez_compressed(tmp_path / "xz.npz", **meta, mulaw_xz=np.frombuffer(
+        lzma.compress(codes.tobytes()), np.uint8))
+    a = S.training_clips(tmp_path / "plain.npz")
+    b = S.training_clips(tmp_path / "xz.npz")
+    assert set(a) == {("xv-a-d1", "start"), ("xv-a-d1", "stop"), ("xv-b-d1", "start")}
+    assert all(np.array_equal(a[k], b[k]) and len(a[k]) == n for k, n in zip(a, lengths))
+    (tmp_path / "bad.npz").write_bytes(b"not an npz")
+    with pytest.raises(DemograspError, match="bad.npz"):
+        S.training_clips(tmp_path / "bad.npz")
+
+
+def _vowel(f0: float, rng: np.random.Generator, sr: int = 16000) -> np.ndarray:
+    """1 s of a voiced vowel (pulse train at f0 through three formant resonators) in the
+    middle of 3 s of faint noise."""
+    from scipy.signal import lfilter
+
+    x = np.zeros(sr)
+    x[::int(sr / f0)] = 1.0
+    for f, bw in ((700 * rng.uniform(0.9, 1.1), 110), (1200, 120), (2600, 160)):
+        r, th = np.exp(-np.pi * bw / sr), 2 * np.pi * f / sr
+        x = lfilter([1.0], [1.0, -2 * r * np.cos(th), r * r], x)
+    out = rng.standard_normal(3 * sr) * 1e-3
+    out[sr:2 * sr] += x / np.abs(x).max() * 0.3
+    return out.astype(np.float32)
+
+
+def test_cepstral_lifter_makes_features_less_dependent_on_the_talkers_pitch():
+    rng = np.random.default_rng()
+    f0 = rng.uniform(85, 125)
+    seed = int(rng.integers(1 << 30))
+    low, high = (_vowel(f, np.random.default_rng(seed)) for f in (f0, 2.1 * f0))
+    gaps = {}
+    for lifter in (0, 16):
+        a, b = (S.floor_normalised(x, lifter=lifter)[120:180].mean(axis=0) for x in (low, high))
+        assert a.shape == (S.N_MELS,) and a.max() > 20  # the vowel stands out of the floor
+        d = a - b
+        gaps[lifter] = float(np.abs(d - d.mean()).mean())
+    assert gaps[16] < 0.8 * gaps[0]
+
+
 def test_vocal_tract_warp_moves_a_tone_to_the_band_of_a_higher_tone():
     rng = np.random.default_rng()
     sr, warp = 16000, float(rng.uniform(1.05, 1.15))
@@ -217,10 +266,11 @@ def test_keyword_classifier_fit_predict_save_load(tmp_path):
     X = np.concatenate([rng.normal(0, 1, (60, 5)), rng.normal(3, 1, (60, 5)),
                         rng.normal(-3, 1, (60, 5))])
     y = np.array(["other"] * 60 + ["start"] * 60 + ["stop"] * 60)
-    m = S.KeywordClassifier(hidden=(16,), max_iter=500).fit(X, y)
+    m = S.KeywordClassifier(hidden=(16,), max_iter=500, lifter=16).fit(X, y)
     assert (m.predict(X) == y).mean() > 0.9
     m.save(tmp_path / "m.npz")
     m2 = S.KeywordClassifier.load(tmp_path / "m.npz")
+    assert m2.lifter == 16  # the front end travels with the weights
     assert np.allclose(m2.predict_proba(X), m.predict_proba(X), atol=5e-3)
     with pytest.raises(DemograspError, match="not found"):
         S.KeywordClassifier.load(tmp_path / "missing.npz")
@@ -317,6 +367,8 @@ def test_benchmark_folds_keep_held_out_voices_and_their_variants_out_of_training
         assert all(not B.voice_tags(v) & banned for v in train)
         # kal and kal16 are one diphone voice; a Scottish test voice bans every Scottish one
         if "flite-kal16" in test:
-            assert not any(v.startswith("xf-kal") for v in train)
+            assert not any(v.startswith(("xf-kal", "xv-kal")) for v in train)
+        if "flite-slt" in test:  # festival's slt HTS voice is flite's slt speaker
+            assert not any(v.startswith(("xf-slt", "xv-slt")) for v in train)
         if "espeak-en-scotland-m1" in test:
             assert not any("scotland" in v or "+m1-" in v for v in train)

@@ -18,8 +18,11 @@ found only 25–75 % of the words at 10 dB here, with false alarms on "star", "s
      `data/speech/make_model.py`) learned from the 8 studio voices, 84 training-only voices
      (`training_clips`) and real Speech Commands recordings, with speaking-rate and
      vocal-tract-length augmentation: with only the 6 voices of a benchmark fold, voices it
-     had never heard scored F1 0.66 at 10 dB. `train_keyword_model(clips=load_word_clips(
-     folder))` trains other words.
+     had never heard scored F1 0.66 at 10 dB. Options measured on held-out voices
+     (`benchmarks/bench_speech.py`): a cepstral lifter (`KeywordClassifier(lifter=16)`),
+     festival voices (`make_clips.py --extra --festival`), warp averaging at test time
+     (`detect_words(warps=)`).
+     `train_keyword_model(clips=load_word_clips(folder))` trains other words.
    - `method="sphinx"`: pocketsphinx (its bundled English model) decodes each segment as one
      word of a JSGF grammar `keywords | filler words` with `bestpath=False`; any word of the CMU
      dictionary, no training — but it fails in noise (benchmark).
@@ -131,15 +134,25 @@ def prepare(audio: np.ndarray, sr: int) -> np.ndarray:
     return x
 
 
-def floor_normalised(audio16: np.ndarray, smooth: int = 5, warp: float = 1.0) -> np.ndarray:
+def floor_normalised(audio16: np.ndarray, smooth: int = 5, warp: float = 1.0,
+                     lifter: int = 0) -> np.ndarray:
     """Log-mel energy above each band's noise floor (dB), (frames, N_MELS). The band powers
     are first averaged over `smooth` frames: a single 25 ms frame of noise in a narrow band
-    fluctuates by ~6 dB, which would swamp the weak onset of a word at 5 dB SNR."""
+    fluctuates by ~6 dB, which would swamp the weak onset of a word at 5 dB SNR.
+    lifter > 0 keeps only the first `lifter` cepstral coefficients of each frame (DCT over
+    the bands): the smooth spectral envelope (formants) stays, the talker's pitch harmonics
+    in the low bands go."""
     from scipy.ndimage import uniform_filter1d
 
     L = log_mel(audio16, warp)
     if smooth > 1 and L.shape[0] > 1:
         L = 10.0 * np.log10(uniform_filter1d(10.0 ** (L / 10.0), smooth, axis=0) + 1e-12)
+    if lifter:
+        from scipy.fft import dct, idct
+
+        C = dct(L, type=2, norm="ortho", axis=1)
+        C[:, int(lifter):] = 0.0
+        L = idct(C, type=2, norm="ortho", axis=1).astype(np.float32)
     return L - noise_floor(L)
 
 
@@ -236,10 +249,13 @@ class KeywordClassifier:
     averaged — fewer confident mistakes on the near-misses (stark, stock) than one network.
     Saved as arrays in an npz (no pickle), so the shipped model loads with numpy alone.
 
-    hidden: hidden layer sizes; alpha: L2 penalty; seed: first weight initialisation."""
+    hidden: hidden layer sizes; alpha: L2 penalty; seed: first weight initialisation;
+    lifter: the front end its features come from (`floor_normalised(lifter=)`, 0 = none) —
+    saved with the weights so that detection computes the same features."""
 
     def __init__(self, hidden: tuple[int, ...] = (64,), alpha: float = 1e-3, seed: int = 0,
-                 max_iter: int = 300, n_models: int = 3) -> None:
+                 max_iter: int = 300, n_models: int = 3, lifter: int = 0) -> None:
+        self.lifter = int(lifter)
         self.hidden = tuple(hidden)
         self.alpha = alpha
         self.seed = seed
@@ -295,7 +311,7 @@ class KeywordClassifier:
         arrays = {"classes": self.classes_, "mean": self.mean_.astype(np.float32),
                   "scale": self.scale_.astype(np.float32),
                   "hidden": np.asarray(self.hidden), "alpha": self.alpha, "seed": self.seed,
-                  "n_models": len(self.nets_)}
+                  "n_models": len(self.nets_), "lifter": self.lifter}
         for m, (coefs, intercepts) in enumerate(self.nets_):
             for k, (W, b) in enumerate(zip(coefs, intercepts)):
                 # float16 halves the shipped file; the probabilities move by < 0.01
@@ -314,7 +330,8 @@ class KeywordClassifier:
             with np.load(path, allow_pickle=False) as z:
                 n = int(z["n_models"])
                 m = cls(hidden=tuple(int(h) for h in z["hidden"]), alpha=float(z["alpha"]),
-                        seed=int(z["seed"]), n_models=n)
+                        seed=int(z["seed"]), n_models=n,
+                        lifter=int(z["lifter"]) if "lifter" in z.files else 0)
                 m.classes_ = z["classes"].astype(str)
                 m.mean_, m.scale_ = z["mean"], z["scale"]
                 layers = len([k for k in z.files if k.startswith("W0_")])
@@ -403,10 +420,16 @@ def _training_clips(path: str) -> dict[tuple[str, str], np.ndarray]:
         raise ConfigError("training clips not found", p)
     try:
         with np.load(p, allow_pickle=False) as z:
-            codes = z["mulaw"].astype(np.float32) / 127.0
+            if "mulaw_xz" in z.files:  # the codes as one xz (LZMA) stream: 30 % smaller
+                import lzma
+
+                raw = np.frombuffer(lzma.decompress(z["mulaw_xz"].tobytes()), np.int8)
+            else:
+                raw = z["mulaw"]
+            codes = raw.astype(np.float32) / 127.0
             parts = np.split(codes, np.cumsum(z["lengths"])[:-1])
             keys = list(zip(z["voices"].astype(str), z["words"].astype(str)))
-    except (KeyError, ValueError, OSError) as exc:
+    except (KeyError, ValueError, OSError, EOFError) as exc:
         raise ConfigError(f"not a training-clip file ({exc})", p) from None
     mu = 255.0
     out = {}
@@ -419,7 +442,8 @@ def _training_clips(path: str) -> dict[tuple[str, str], np.ndarray]:
 
 def training_clips(path: str | Path | None = None) -> dict[tuple[str, str], np.ndarray]:
     """The training-only voices ({(voice, word): float32 16 kHz}): 84 espeak-ng / flite voices
-    saying the keywords and the similar words (star, top, stark, stock, step), mu-law in
+    saying the keywords and the similar words (star, top, stark, stock, step; festival voices,
+    `make_clips.py --extra --festival`, also stuck, art, pop, starts, stopped), mu-law in
     `data/speech/train_clips.npz` (`make_clips.py --extra`). Not studio voices: they exist so
     the classifier hears many talkers (8 voices did not generalise to unheard ones)."""
     return dict(_training_clips(str(training_clips_path() if path is None else path)))
@@ -438,8 +462,8 @@ def _edit_distance(a: str, b: str) -> int:
 def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "stop"),
                       seed: int = 0, track_s: float = 12.0, clips=None,
                       rate_jitter: float = 0.12, word_classes: bool = True,
-                      vtlp: float = 0.0, focus_voices=None, focus_share: float = 0.0
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      vtlp: float = 0.0, focus_voices=None, focus_share: float = 0.0,
+                      lifter: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Segments and labels from synthetic tracks (the same segmentation as at run time).
 
     Each track holds keywords and other words of the given voices (from `clips`, default the
@@ -453,7 +477,8 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     a cheap stand-in for other talkers. vtlp: each track's features are computed with the
     frequency axis warped by up to ±vtlp (`log_mel(warp=)`, another talker's vocal tract).
     focus_voices, focus_share: that share of the tracks speaks with those voices only (the
-    shipped model keeps the studio's voices sharp while hearing 84 others)."""
+    shipped model keeps the studio's voices sharp while hearing 84 others). lifter: the
+    features' cepstral lifter (`floor_normalised`; segmentation never uses it)."""
     from demograsp.synth.audio import bundled_clips, compose_speech_track
 
     library = bundled_clips() if clips is None else dict(clips)
@@ -463,21 +488,28 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     missing = [k for k in keywords if k not in present]
     if missing:
         raise ConfigError(f"no training clips for keyword(s) {', '.join(missing)}")
-    distract = sorted(present - set(keywords))
-    # words within two letter edits of a keyword (star, stark, top, stock, step) are the hard
-    # negatives: draw them four times as often
-    weight = np.array([4.0 if min(_edit_distance(d, k) for k in keywords) <= 2 else 1.0
-                       for d in distract])
-    weight /= weight.sum()
+
+    def distractors(lib: dict) -> tuple[list[str], np.ndarray]:
+        # words within two letter edits of a keyword (star, stark, top, stock, step, starts,
+        # pop, art) are the hard negatives: draw them four times as often
+        words = sorted({w for _, w in lib} - set(keywords))
+        weight = np.array([4.0 if min(_edit_distance(d, k) for k in keywords) <= 2 else 1.0
+                           for d in words])
+        return words, weight / weight.sum()
+
+    choices = {"all": distractors(library)}
     focus = None
     if focus_voices is not None and focus_share > 0:
         focus = {k: v for k, v in library.items() if k[0] in set(focus_voices)}
-        if {w for _, w in focus} < set(keywords):
+        if not {w for _, w in focus} >= set(keywords):
             raise ConfigError("focus_voices lack a keyword")
+        choices["focus"] = distractors(focus)
     rng = np.random.default_rng(seed)
     X, y = [], []
     for _ in range(n_tracks):
-        lib = focus if focus is not None and rng.random() < focus_share else library
+        use_focus = focus is not None and rng.random() < focus_share
+        lib = focus if use_focus else library
+        distract, weight = choices["focus" if use_focus else "all"]
         t, events = 0.3 + rng.uniform(0, 0.5), []
         while t < track_s - 1.2:
             word = keywords[int(rng.integers(len(keywords)))] if rng.random() < 0.5 else \
@@ -491,8 +523,8 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
                                             rate_jitter=rate_jitter)
         segs = voice_activity(floor_normalised(audio))
         # features of this track as heard by a talker with a longer / shorter vocal tract
-        D = floor_normalised(audio, warp=1.0 + rng.uniform(-vtlp, vtlp)) if vtlp else \
-            floor_normalised(audio)
+        D = floor_normalised(audio, warp=1.0 + rng.uniform(-vtlp, vtlp), lifter=lifter) \
+            if vtlp else floor_normalised(audio, lifter=lifter)
         onsets = np.array([e["onset_s"] for e in truth])
         labels = []
         for a, _ in segs:
@@ -515,15 +547,16 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
 def train_keyword_model(out: str | Path | None = None, *, voices=None,
                         keywords=("start", "stop"), n_tracks: int = 300, seed: int = 0,
                         clips=None, vtlp: float = 0.0, rate_jitter: float = 0.12,
-                        focus_voices=None, focus_share: float = 0.0,
+                        focus_voices=None, focus_share: float = 0.0, lifter: int = 0,
                         **params) -> KeywordClassifier:
     """Train the segment classifier on synthetic tracks of `voices` (None: every voice in
     `clips`); save it to `out` when given. vtlp, rate_jitter: see make_training_set; params
     go to KeywordClassifier."""
     X, y = make_training_set(n_tracks, voices=voices, keywords=keywords, seed=seed,
                              clips=clips, vtlp=vtlp, rate_jitter=rate_jitter,
-                             focus_voices=focus_voices, focus_share=focus_share)
-    model = KeywordClassifier(seed=seed, **params).fit(X, y)
+                             focus_voices=focus_voices, focus_share=focus_share,
+                             lifter=lifter)
+    model = KeywordClassifier(seed=seed, lifter=lifter, **params).fit(X, y)
     if out is not None:
         model.save(out)
     return model
@@ -580,12 +613,16 @@ def _detect_sphinx(x: np.ndarray, segs, words: tuple[str, ...]) -> list[Word]:
 
 def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
                  method: str = "classifier", model: KeywordClassifier | None = None,
-                 threshold: float = 0.7, min_gap_s: float = 0.6) -> list[Word]:
+                 threshold: float = 0.7, min_gap_s: float = 0.6,
+                 warps: tuple[float, ...] = (1.0,)) -> list[Word]:
     """Find the keywords in `audio` (any rate), in time order.
 
     method "classifier" uses `model` (default: the shipped one; it must know every word), and
     reports a segment as a keyword when that class's probability is >= threshold (score = that
-    probability). method "sphinx" decodes each segment with pocketsphinx and a grammar."""
+    probability). warps: the classifier's probabilities are averaged over features computed
+    with these frequency-axis warps (`log_mel(warp=)`): a talker whose formants sit higher or
+    lower is also heard as if normalised to the voices trained on. method "sphinx" decodes
+    each segment with pocketsphinx and a grammar."""
     words = tuple(str(w).lower() for w in words)
     x = prepare(audio, sr)
     D = floor_normalised(x)
@@ -603,7 +640,10 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
                           f"or use method='sphinx'")
     if not segs:
         return []
-    P = model.predict_proba(segment_features(D, segs))
+    lifter = getattr(model, "lifter", 0)
+    P = np.mean([model.predict_proba(segment_features(
+        D if (w == 1.0 and not lifter) else floor_normalised(x, warp=w, lifter=lifter), segs))
+        for w in warps], axis=0)
     cls = list(model.classes_)
     out = []
     for (a, b), p in zip(segs, P):

@@ -11,6 +11,8 @@ Run once, from the repository root:
     apt-get install flite espeak-ng        # development machine only
     python src/demograsp/data/speech/make_clips.py            # clips/ (the studio's voices)
     python src/demograsp/data/speech/make_clips.py --extra    # train_clips.npz
+    apt-get install festival festvox-kdlpc16k ...   # see FESTIVAL below; optional
+    python src/demograsp/data/speech/make_clips.py --extra --festival   # + 22 festival voices
 
 `--extra` writes the *training-only* voices `train_clips.npz`: 64 espeak-ng voices (8 English
 accents x variants, random pitch and speed) and 20 flite voices (5 voices x duration / pitch
@@ -18,11 +20,15 @@ settings), the keywords and the similar-sounding words only. Why: a classifier t
 8 studio voices did not generalise to voices it had never heard (held-out F1 0.66 at 10 dB);
 many more voices did. They are not studio voices (the studio's tracks stay as they were); they
 are stored mu-law (8 bit, 16 kHz) in one compressed npz (~3 MB). The output is deterministic for
-a given flite / espeak-ng version. Keep clips/ < 2 MB.
+a given flite / espeak-ng version. The codes are now written xz-compressed (`mulaw_xz`); the
+shipped file still holds them as the older plain `mulaw` array (same codes; both are read).
+`--festival` (not in the shipped file; see README.md) adds other recorded speakers. Keep
+clips/ < 2 MB.
 """
 
 from __future__ import annotations
 
+import lzma
 import subprocess
 import sys
 import tempfile
@@ -69,10 +75,14 @@ def trim(x: np.ndarray, sr: int, margin_s: float = 0.02, rel_db: float = -40.0) 
 
 
 def synth(cmd: list[str], word: str) -> np.ndarray:
+    """Run a TTS command for one word; a command with "{stdin}" gets the word on its standard
+    input instead (festival's text2wave)."""
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "w.wav"
-        subprocess.run([c.format(word=word, out=out) for c in cmd], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stdin = word.encode() if "{stdin}" in cmd else None
+        subprocess.run([c.format(word=word, out=out) for c in cmd if c != "{stdin}"],
+                       check=True, input=stdin, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL)
         sr, data = wavfile.read(out)
     x = data.astype(np.float64) / 32768.0
     if x.ndim == 2:
@@ -117,6 +127,38 @@ def extra_voices(seed: int = 2026) -> dict[str, list[str]]:
     return out
 
 
+# festival voices (Debian festvox-* packages), training only: other recorded speakers than
+# flite's. Name -> (festival voice function, respelling of the words or None for English).
+# kal and slt are the speakers of flite's kal/slt voices (the benchmark tags them so).
+HARD_WORDS = ["stuck", "art", "pop"]          # more near-misses of start / stop
+ENGLISH_HARD = ["starts", "stopped"]
+_LATIN = {"stock": "stok", "stuck": "stak"}
+_CYRILLIC = {"start": "старт", "stop": "стоп", "star": "стар", "top": "топ", "stark": "старк",
+             "stock": "сток", "step": "стэп", "stuck": "стак", "art": "арт", "pop": "поп"}
+FESTIVAL: dict[str, tuple[str, dict | None]] = {
+    "kal": ("voice_kal_diphone", None), "ked": ("voice_ked_diphone", None),
+    "slt": ("voice_cmu_us_slt_arctic_hts", None),
+    "it-lp": ("voice_lp_diphone", _LATIN), "it-pc": ("voice_pc_diphone", _LATIN),
+    "ru-nsh": ("voice_msu_ru_nsh_clunits", _CYRILLIC),
+    "fi-lj": ("voice_suo_fi_lj_diphone", _LATIN), "fi-mv": ("voice_hy_fi_mv_diphone", _LATIN),
+    "cs-dita": ("voice_czech_dita", _LATIN), "cs-machac": ("voice_czech_machac", _LATIN),
+    "cs-krb": ("voice_czech_krb", _LATIN), "cs-ph": ("voice_czech_ph", _LATIN),
+}
+FESTIVAL_STRETCH = (0.9, 1.2)
+FIXED_DURATION = {"slt", "ru-nsh"}   # HTS / clunits voices ignore Duration_Stretch: one copy
+
+
+def festival_voices() -> dict[str, tuple[list[str], dict | None]]:
+    """Training-only festival voice name `xv-<voice>-d<stretch>` -> (command, respelling)."""
+    out = {}
+    for name, (fn, spell) in FESTIVAL.items():
+        for ds in FESTIVAL_STRETCH[:1] if name in FIXED_DURATION else FESTIVAL_STRETCH:
+            out[f"xv-{name}-d{ds}"] = (["text2wave", "-eval", f"({fn})", "-eval",
+                                        f"(Parameter.set 'Duration_Stretch {ds})",
+                                        "-o", "{out}", "{stdin}"], spell)
+    return out
+
+
 def mulaw_encode(x: np.ndarray, mu: int = 255) -> np.ndarray:
     """float in [-1, 1] -> int8 mu-law codes (G.711-style curve; ~38 dB SNR, far below the
     0–30 dB noise the classifier is trained in)."""
@@ -124,17 +166,27 @@ def mulaw_encode(x: np.ndarray, mu: int = 255) -> np.ndarray:
     return np.round(y * 127).astype(np.int8)
 
 
-def main_extra(out: Path = HERE / "train_clips.npz") -> int:
+def main_extra(out: Path = HERE / "train_clips.npz", festival: bool = False) -> int:
+    """The training-only voices; festival: also the festival voices (`festival_voices`, needs
+    Debian's festival and festvox-* packages; not in the shipped file — see README.md)."""
     names, words, codes = [], [], []
     for voice, cmd in extra_voices().items():
         for word in EXTRA_WORDS:
             names.append(voice)
             words.append(word)
             codes.append(mulaw_encode(synth(cmd, word)))
+    for voice, (cmd, spell) in (festival_voices() if festival else {}).items():
+        for word in EXTRA_WORDS + HARD_WORDS + (ENGLISH_HARD if spell is None else []):
+            names.append(voice)
+            words.append(word)
+            codes.append(mulaw_encode(synth(cmd, (spell or {}).get(word, word))))
     lengths = np.array([len(c) for c in codes])
     tmp = out.with_suffix(".tmp.npz")
+    # the codes as one xz stream (30 % smaller than the npz's own deflate: the package data
+    # stays under 6 MB)
+    xz = lzma.compress(np.concatenate(codes).tobytes(), preset=9 | lzma.PRESET_EXTREME)
     np.savez_compressed(tmp, voices=np.array(names), words=np.array(words),
-                        lengths=lengths, mulaw=np.concatenate(codes))
+                        lengths=lengths, mulaw_xz=np.frombuffer(xz, np.uint8))
     tmp.replace(out)
     print(f"{len(codes)} training clips, {out.stat().st_size / 1e6:.2f} MB in {out}",
           file=sys.stderr)
@@ -143,7 +195,7 @@ def main_extra(out: Path = HERE / "train_clips.npz") -> int:
 
 def main() -> int:
     if "--extra" in sys.argv[1:]:
-        return main_extra()
+        return main_extra(festival="--festival" in sys.argv[1:])
     OUT.mkdir(exist_ok=True)
     total = 0
     for voice, cmd in VOICES.items():
