@@ -14,8 +14,13 @@ only (the setup before the training-only voices). The pocketsphinx grammar back-
 no training and runs on the same tracks. A hit = the right word within ±0.25 s of its onset.
 `classifier-tta` evaluates the fold's classifier with its probabilities averaged over
 frequency warps (`--warps`); `--lifter 0` turns the cepstral lifter of the features off;
-`--train-clips NPZ` trains on other training-only voices. The error lines say which keyword
-of which voice was heard as which word (or missed) and which spoken word raised a false alarm.
+`--train-clips NPZ` trains on other training-only voices. `classifier-adapt` adds the
+second pass on the track's own talker (`speech.adapt_to_talker`); `--one-talker` makes each
+track one held-out TTS voice (a real recording has one demonstrator; by default each word
+of a track is drawn from any held-out voice or real speaker). `--model-cache DIR` keeps the
+fold models, so that variants are compared on the same models and tracks. The error lines
+say which keyword of which voice was heard as which word (or missed) and which spoken word
+raised a false alarm; the per-voice lines count each voice's misses and false alarms.
 
     python benchmarks/bench_speech.py [--quick] [--json OUT] [--methods classifier,sphinx]
 """
@@ -174,10 +179,17 @@ def summarise(rows: list[dict]) -> dict:
 def detect(audio: np.ndarray, method: str, models: dict, args) -> list[S.Word]:
     """method: "sphinx", "classifier", "classifier-tNN" (the fold's classifier with threshold
     NN / 100 instead of 0.7) or "classifier-tta" (its probabilities averaged over the
-    frequency warps `--warps`)."""
+    frequency warps `--warps`), "classifier-adapt" (its second pass on the track's own
+    talker, `speech.adapt_to_talker` with its defaults) or "classifier-adwhole" (the same
+    comparing whole words)."""
     if method.startswith("classifier-t") and method[12:].isdigit():  # classifier-t50: 0.50
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
                               threshold=int(method[12:]) / 100)
+    if method == "classifier-adapt":
+        return S.detect_words(audio, S.SR, model=models.get("classifier"), adapt=True)
+    if method == "classifier-adwhole":   # the second pass comparing whole words
+        return S.detect_words(audio, S.SR, model=models.get("classifier"),
+                              adapt={"window": "whole", "factor": 1.6})
     if method == "classifier-tta":
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
                               warps=tuple(float(w) for w in args.warps.split(",")))
@@ -214,6 +226,13 @@ def main(argv=None) -> int:
                     help="skip the (not held-out) evaluation of the shipped model")
     ap.add_argument("--model", metavar="NPZ", help="evaluate this model as 'shipped*' "
                     "(default: the bundled keyword_model.npz)")
+    ap.add_argument("--one-talker", action="store_true",
+                    help="every track spoken by ONE of the fold's TTS voices (alternating), "
+                         "as a real recording is; default: each word from any held-out voice "
+                         "or real speaker")
+    ap.add_argument("--model-cache", metavar="DIR",
+                    help="load each fold's classifier from DIR/fold<g>.npz when there (same "
+                         "recipe flags!), else train it and save it there")
     ap.add_argument("--only-shipped", action="store_true",
                     help="only the shipped model (no held-out folds)")
     args = ap.parse_args(argv)
@@ -252,14 +271,21 @@ def main(argv=None) -> int:
                   "lifter": args.lifter,
                   "focus_voices": [v for v in train_voices
                                    if not v.startswith(("xe-", "xf-", "xv-"))]}
-            models["classifier"] = S.train_keyword_model(voices=train_voices,
-                                                         clips=train_library, **kw,
-                                                         n_tracks=n_train, seed=args.seed + g)
-            t_train.append(time.perf_counter() - t0)
+            cached = Path(args.model_cache) / f"fold{g + 1}.npz" if args.model_cache else None
+            if cached is not None and cached.is_file():
+                models["classifier"] = S.KeywordClassifier.load(cached)
+            else:
+                models["classifier"] = S.train_keyword_model(
+                    voices=train_voices, clips=train_library, **kw, n_tracks=n_train,
+                    seed=args.seed + g, out=cached)
+                t_train.append(time.perf_counter() - t0)
         fold_words = sorted({w for v, w in library if v in set(test_voices)} | set(SIMILAR))
         for snr in snrs:
-            for _ in range(n_tracks):
-                audio, truth = make_track(rng, fold_words, snr, library, test_voices)
+            for k in range(n_tracks):
+                talkers = [test_voices[k % 2]] if args.one_talker else test_voices
+                words = sorted({w for v, w in library if v == talkers[0]} | set(SIMILAR)) \
+                    if args.one_talker else fold_words
+                audio, truth = make_track(rng, words, snr, library, talkers)
                 for m in methods:
                     t0 = time.perf_counter()
                     found = detect(audio, m, models, args)
@@ -302,12 +328,13 @@ def main(argv=None) -> int:
 
     results = {f"{m}@{snr:g}dB": summarise(r) for (m, snr), r in rows.items()}
     print(f"\nspeech benchmark: {len(groups)} held-out folds x {n_tracks} tracks x 60 s per "
-          f"SNR, pink noise, hit = right word within ±{TOL_S:g} s")
-    print(f"{'method':<11}{'SNR':>5}{'kw':>5}{'prec':>7}{'recall':>7}{'F1':>7}{'|err|ms':>8}"
+          f"SNR, pink noise, hit = right word within ±{TOL_S:g} s, "
+          f"{'one talker per track' if args.one_talker else 'voices mixed in each track'}")
+    print(f"{'method':<19}{'SNR':>5}{'kw':>5}{'prec':>7}{'recall':>7}{'F1':>7}{'|err|ms':>8}"
           f"{'bias ms':>8}{'realstop':>9}{'ivF1':>6}{'xRT':>7}")
     for (m, snr) in sorted(rows, key=lambda k: (k[0], -k[1])):
         s = results[f"{m}@{snr:g}dB"]
-        print(f"{m:<11}{snr:>5g}{s['keywords']:>5}{s['precision']:>7.3f}{s['recall']:>7.3f}"
+        print(f"{m:<19}{snr:>5g}{s['keywords']:>5}{s['precision']:>7.3f}{s['recall']:>7.3f}"
               f"{s['f1']:>7.3f}{(s['median_abs_err_ms'] or -1):>8.0f}"
               f"{(s['median_err_ms'] or 0):>8.0f}{s['real_stop_recall']:>9.2f}"
               f"{s['interval_f1']:>6.2f}{s['x_realtime']:>7.0f}")
@@ -327,6 +354,15 @@ def main(argv=None) -> int:
         if top:
             print(f"{m} errors (SNR, said, voice, heard as: count): " + "; ".join(
                 f"{k[0]:g} {k[1]}/{k[2]}->{k[3]}: {n}" for k, n in top))
+    for m in methods:  # per voice: keywords missed / words wrongly reported as a keyword
+        pv: dict[str, list[int]] = {}
+        for (mm, snr, g), rs in per_fold.items():
+            for r in rs if mm == m else []:
+                for said, voice, heard in r["confusions"]:
+                    pv.setdefault(voice, [0, 0])[0 if heard == "missed" else 1] += 1
+        if pv:
+            print(f"{m} per voice (missed / false): " + "; ".join(
+                f"{v} {a}/{b}" for v, (a, b) in sorted(pv.items(), key=lambda kv: -sum(kv[1]))))
     print("shipped* = the bundled model on all voices/speakers it was trained on (not held "
           "out); classifier/sphinx rows are held out")
     for m, v in noise_only.items():
@@ -343,6 +379,7 @@ def main(argv=None) -> int:
                             for (m, snr, g), r in per_fold.items()},
                "train_s_per_fold": float(np.mean(t_train)) if t_train else None,
                "folds": groups, "tracks_per_fold_snr": n_tracks, "train_tracks": n_train,
+               "one_talker": args.one_talker,
                "recipe": {"extra_voices": not args.no_extra, "vtlp": args.vtlp,
                           "rate_jitter": args.rate_jitter, "hidden": args.hidden,
                           "focus_share": args.focus_share, "lifter": args.lifter,

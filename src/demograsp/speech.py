@@ -27,6 +27,9 @@ found only 25–75 % of the words at 10 dB here, with false alarms on "star", "s
      word of a JSGF grammar `keywords | filler words` with `bestpath=False`; any word of the CMU
      dictionary, no training — but it fails in noise (benchmark).
    `benchmarks/bench_speech.py` compares both on held-out voices and real "stop" recordings.
+3. Optional (`detect_words(adapt=True)`, off by default, numbers in `adapt_to_talker`): a
+   second pass that compares the recording's keyword decisions with each other by DTW and
+   demotes the one that sounds unlike the talker's others.
 
 Pairing (`pair_intervals`) never invents: a start opens, the next stop closes; a repeated start,
 a stop without a start, an unclosed start and too short / too long intervals become warnings.
@@ -609,12 +612,160 @@ def _detect_sphinx(x: np.ndarray, segs, words: tuple[str, ...]) -> list[Word]:
     return out
 
 
+# ----------------------------------------------------------------------------- talker adaptation
+
+ADAPT_PRE = 3       # frames before a segment's onset kept for the DTW templates
+ADAPT_POST = 10     # frames after its end (a weak final burst)
+ADAPT_MAX = 120     # frames (1.2 s): longer segments are cut (a merged word pair)
+ADAPT_END = (20, 15)  # frames before / after a segment's end in the "end" window
+
+
+def segment_sequences(D: np.ndarray, segments: list[tuple[int, int]],
+                      post: int = ADAPT_POST, window: str = "whole"
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The segments' floor-normalised energies as zero-padded sequences for DTW:
+    (n, ADAPT_MAX, N_MELS) in dB/10, clipped to 0–40 dB (the noise floor is already
+    removed, so one talker's word at 20 and at 5 dB differ mostly in the low cells), and
+    their lengths. window "whole": from ADAPT_PRE frames before each onset to `post` frames
+    after its end; "end": the ADAPT_END frames around its end only (the final burst that
+    tells start from star / stark)."""
+    n = len(segments)
+    if n == 0:
+        return np.zeros((0, ADAPT_MAX, N_MELS), np.float32), np.zeros(0, dtype=int)
+    T = D.shape[0]
+    ends = np.array([b for _, b in segments])
+    if window == "end":
+        on = np.maximum(ends - ADAPT_END[0], 0)
+        off = np.minimum(ends + ADAPT_END[1], T)
+    elif window == "whole":
+        on = np.maximum(np.array([a for a, _ in segments]) - ADAPT_PRE, 0)
+        off = np.minimum(ends + int(post), T)
+    else:
+        raise ConfigError(f"unknown DTW window {window!r} (whole, end)")
+    lens = np.clip(off - on, 1, ADAPT_MAX)
+    idx = np.minimum(on[:, None] + np.arange(ADAPT_MAX)[None, :], T - 1)
+    X = np.clip(D, 0.0, 40.0).astype(np.float32)[idx] / 10.0
+    X *= (np.arange(ADAPT_MAX)[None, :] < lens[:, None])[:, :, None]
+    return X, lens
+
+
+def dtw_distances(seqs: np.ndarray, lens: np.ndarray, pairs_i: np.ndarray,
+                  pairs_j: np.ndarray, chunk: int = 256, others: np.ndarray | None = None
+                  ) -> np.ndarray:
+    """DTW distance of each pair (seqs[pairs_i[p]], others[pairs_j[p]]) (others defaults to
+    seqs; Euclidean frame cost, steps (1,0), (0,1), (1,1)), divided by the sum of the two
+    lengths so that long and short words compare. Vectorised over the pairs and along each
+    anti-diagonal of the cost matrices: the Python loop runs over the diagonals only (in
+    chunks of pairs, to bound memory)."""
+    others = seqs if others is None else others
+    pairs_i, pairs_j = np.asarray(pairs_i, int), np.asarray(pairs_j, int)
+    out = np.zeros(len(pairs_i))
+    for c0 in range(0, len(pairs_i), chunk):
+        pi, pj = pairs_i[c0:c0 + chunk], pairs_j[c0:c0 + chunk]
+        li, lj = lens[pi], lens[pj]
+        L = int(max(li.max(), lj.max()))
+        A, B = seqs[pi, :L], others[pj, :L]                              # (p, L, F)
+        cost = np.sqrt(np.maximum(
+            (A ** 2).sum(-1)[:, :, None] + (B ** 2).sum(-1)[:, None, :]
+            - 2.0 * np.einsum("pif,pjf->pij", A, B), 0.0))              # (p, L, L)
+        acc = np.full((len(pi), L + 1, L + 1), np.inf, dtype=np.float32)
+        acc[:, 0, 0] = 0.0
+        for k in range(2, 2 * L + 1):               # cells (i, j), i + j = k, 1-based
+            i = np.arange(max(1, k - L), min(L, k - 1) + 1)
+            j = k - i
+            best = np.minimum(np.minimum(acc[:, i - 1, j - 1], acc[:, i - 1, j]),
+                              acc[:, i, j - 1])
+            acc[:, i, j] = cost[:, i - 1, j - 1] + best
+        out[c0:c0 + chunk] = acc[np.arange(len(pi)), li, lj] / (li + lj)
+    return out
+
+
+def _band_shift(X: np.ndarray, s: int) -> np.ndarray:
+    """X with its mel bands moved up (s > 0) or down by s bands, edges repeated: one band is
+    ~8 % of frequency near 2 kHz, the formant shift of a talker ~8 % faster or slower."""
+    if s == 0:
+        return X
+    Y = np.roll(X, s, axis=-1)
+    if s > 0:
+        Y[..., :s] = X[..., :1]
+    else:
+        Y[..., s:] = X[..., -1:]
+    return Y
+
+
+def keyword_distances(D: np.ndarray, segments: list[tuple[int, int]], pairs_i, pairs_j,
+                      shifts: tuple[int, ...] = (-1, 0, 1), window: str = "whole"
+                      ) -> np.ndarray:
+    """DTW distance between segments (`dtw_distances` on `segment_sequences`), the smallest
+    over mel-band shifts of the second one (`_band_shift`): two utterances of one word at
+    slightly different rates / vocal-tract lengths compare as close."""
+    X, lens = segment_sequences(D, segments, window=window)
+    return np.min([dtw_distances(X, lens, pairs_i, pairs_j, others=_band_shift(X, s))
+                   for s in shifts], axis=0)
+
+
+def adapt_to_talker(D: np.ndarray, segments: list[tuple[int, int]], P: np.ndarray,
+                    classes, words, *, threshold: float = 0.7, factor: float = 1.4,
+                    min_group: int = 3, window: str = "end") -> np.ndarray:
+    """A second pass over one recording of ONE talker: a keyword decision that sounds unlike
+    the recording's other decisions of that keyword is doubtful.
+
+    The segments the classifier calls keyword w (p >= threshold) are compared with each
+    other by DTW (`keyword_distances`; window "end": the 0.35 s around each segment's end,
+    where start / star / stark and stop / stock differ; "whole": the whole word); a segment
+    whose median distance to the others is above `factor` times the group's median of these
+    medians is demoted below the threshold — the talker's "star" heard as "start" once
+    among four real starts. Groups smaller than `min_group` are left alone (no majority).
+    Returns the new P (the input is not changed).
+
+    Measured (benchmarks/bench_speech.py, 4 held-out folds x 4 tracks x 60 s per SNR, the
+    same fold models of 600 tracks for every row; keyword F1 at 20 / 10 / 5 dB):
+
+        tracks                     classifier          + adapt (end, 1.4)   + adapt (whole, 1.6)
+        one talker, seed 0         0.899 0.826 0.775   0.921 0.842 0.776    0.913 0.832 0.781
+        one talker, seed 1         0.878 0.806 0.740   0.898 0.835 0.749    0.885 0.808 0.740
+        mixed voices, seed 0       0.870 0.780 0.719   0.843 0.776 0.704    0.846 0.783 0.709
+        mixed voices, seed 1       0.863 0.779 0.730   0.846 0.743 0.713    0.858 0.758 0.715
+
+    On one-talker tracks it removes false alarms (recall unchanged but for one keyword at
+    5 dB); where a track mixes voices (the default benchmark, and studio recordings: each
+    word from any studio voice) a voice that says a keyword once is itself the outlier and
+    recall drops: on the three demo recordings (`demograsp demo`) the intervals found fall
+    from 10/10/10 to 7/9/8. (Window and factor were chosen on the seed-0 one-talker
+    tracks; seed 1 is fresh tracks.) Far from F1 0.98 either way: the classifier's errors
+    are systematic per voice, and the DTW nearest neighbour of a "start" is a "star" /
+    "stark" of the same talker 20–40 % of the time, so templates of the talker's own
+    confident segments (kNN relabelling; kNN smoothing of the probabilities by DTW or in
+    the networks' hidden space) did no better than the classifier or worse.
+    Hence off by default (`detect_words(adapt=...)`)."""
+    P = np.array(P, dtype=np.float64, copy=True)
+    cls = np.asarray(classes, dtype=str)
+    top = P.argmax(axis=1) if len(P) else np.zeros(0, int)
+    for w in words:
+        if w not in set(cls):
+            continue
+        c = int(np.flatnonzero(cls == w)[0])
+        g = np.flatnonzero((top == c) & (P[:, c] >= threshold))
+        if len(g) < max(3, min_group):
+            continue
+        I, J = np.triu_indices(len(g), 1)
+        d = keyword_distances(D, [segments[k] for k in g], I, J, window=window)
+        M = np.full((len(g), len(g)), np.nan)
+        M[I, J] = d
+        M[J, I] = d
+        s = np.nanmedian(M, axis=1)
+        bad = g[s > factor * np.median(s)]
+        P[bad, c] = np.minimum(P[bad, c], threshold * 0.99)
+    return P
+
+
 # ----------------------------------------------------------------------------- public API
 
 def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
                  method: str = "classifier", model: KeywordClassifier | None = None,
                  threshold: float = 0.7, min_gap_s: float = 0.6,
-                 warps: tuple[float, ...] = (1.0,)) -> list[Word]:
+                 warps: tuple[float, ...] = (1.0,), adapt: bool | dict = False
+                 ) -> list[Word]:
     """Find the keywords in `audio` (any rate), in time order.
 
     method "classifier" uses `model` (default: the shipped one; it must know every word), and
@@ -622,7 +773,9 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
     probability). warps: the classifier's probabilities are averaged over features computed
     with these frequency-axis warps (`log_mel(warp=)`): a talker whose formants sit higher or
     lower is also heard as if normalised to the voices trained on. method "sphinx" decodes
-    each segment with pocketsphinx and a grammar."""
+    each segment with pocketsphinx and a grammar. adapt: a second pass on the recording's
+    own talker (`adapt_to_talker`; True, or a dict of its options; measured too small a
+    gain to be the default)."""
     words = tuple(str(w).lower() for w in words)
     x = prepare(audio, sr)
     D = floor_normalised(x)
@@ -644,6 +797,9 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
     P = np.mean([model.predict_proba(segment_features(
         D if (w == 1.0 and not lifter) else floor_normalised(x, warp=w, lifter=lifter), segs))
         for w in warps], axis=0)
+    if adapt:
+        P = adapt_to_talker(D, segs, P, model.classes_, words, threshold=threshold,
+                            **(adapt if isinstance(adapt, dict) else {}))
     cls = list(model.classes_)
     out = []
     for (a, b), p in zip(segs, P):
