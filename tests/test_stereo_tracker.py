@@ -472,3 +472,33 @@ def test_reseed_of_a_jumped_view_keeps_its_model(scene):
         assert np.linalg.norm(st.center - truth) < 3.0
         assert np.array_equal(tr.right_tracker.model_, model) == jumped
         assert tr._jumped == [False, False]
+
+
+def test_near_hand_3d_drops_an_object_in_front_of_the_hand():
+    """`depth_model`: a skin-hued ball 25-35 cm in front of the hand that overlaps the hand's
+    mask in the image (a bottle cap under the resting hand) leaves both masks; the hand's own
+    pixels stay."""
+    from demograsp.tracking.stereo import _near_hand_3d
+    rng = np.random.default_rng()
+    size = (320, 240)
+    cam = StereoCamera.ideal(size, 60.0, 0.10)
+    bg = grey_background(size[1], size[0], rng)
+    hand = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.03, 0.03), rng.uniform(0.9, 1.1)])
+    # the cap: nearer the cameras, on a ray through the hand's lower rim
+    ray = (hand + np.array([0.0, RADIUS * 0.8, 0.0])) / np.linalg.norm(hand)
+    cap = ray / ray[2] * (hand[2] - rng.uniform(0.25, 0.35))
+    views, masks = [], []
+    for view in ("left", "right"):
+        only_hand = render_ball(cam, hand, view, bg, rng)
+        both = render_ball(cam, cap, view, only_hand, rng, radius=0.02)
+        m_hand = np.any(only_hand != bg, axis=2)
+        m_cap = np.any(both != only_hand, axis=2)
+        views.append(both)
+        masks.append((m_hand & ~m_cap, m_cap))
+    ml, mr = _near_hand_3d(masks[0][0] | masks[0][1], masks[1][0] | masks[1][1],
+                           views[0], views[1], cam)
+    for out, (m_hand, m_cap) in zip((ml, mr), masks):
+        assert m_cap.sum() > 30
+        # (40 seeds: at most 24 % of the cap kept, its rim; at least 93 % of the hand)
+        assert (out & m_cap).sum() < 0.4 * m_cap.sum()
+        assert (out & m_hand).sum() > 0.85 * m_hand.sum()

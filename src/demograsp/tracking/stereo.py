@@ -481,6 +481,59 @@ def background_gain(gray: np.ndarray, background: np.ndarray, known: np.ndarray,
     return out
 
 
+def _near_hand_3d(mask_l: np.ndarray, mask_r: np.ndarray, left_bgr: np.ndarray,
+                  right_bgr: np.ndarray, camera: StereoCamera, radius: float = 0.15
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """`StereoHandTracker(depth_model=True)`: the two hand detections' masks less the pixels
+    whose dense-stereo 3D point (StereoSGBM over the left mask's box, a rectified pair) lies
+    farther than `radius` m from the median of the left mask's points; the right mask loses
+    the same points, shifted by their disparity. Pixels without a disparity stay. Why: the
+    resting hand seen above a bottle overlaps the bottle's red cap in the image (30 cm nearer
+    the cameras); a model that learned the cap's colours slid onto it during the reach."""
+    import cv2
+
+    ml, mr = np.asarray(mask_l, bool), np.asarray(mask_r, bool)
+    if not ml.any():
+        return ml, mr
+    H, W = ml.shape
+    g = cv2.cvtColor(np.ascontiguousarray(left_bgr), cv2.COLOR_BGR2GRAY)
+    go = cv2.cvtColor(np.ascontiguousarray(right_bgr), cv2.COLOR_BGR2GRAY)
+    fb = float(camera.K1[0, 0]) * float(np.linalg.norm(camera.T))
+    lo = int(np.floor(fb / 2.5))
+    num = 16 * int(np.ceil((fb / 0.4 - lo) / 16.0))
+    block = 5 if W >= 480 else 3
+    ys, xs = np.nonzero(ml)
+    y0, y1 = max(int(ys.min()) - block, 0), min(int(ys.max()) + block + 1, H)
+    x0, x1 = int(xs.min()), min(int(xs.max()) + block + 1, W)
+    xa = max(x0 - lo - num, 0)
+    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=block,
+                                 P1=8 * block * block, P2=32 * block * block,
+                                 uniquenessRatio=5, disp12MaxDiff=1)
+    disp = sgbm.compute(np.ascontiguousarray(g[y0:y1, xa:x1]),
+                        np.ascontiguousarray(go[y0:y1, xa:x1])).astype(np.float32) / 16.0
+    d = disp[ys - y0, xs - xa]
+    ok = d > lo + 0.5
+    if ok.sum() < 20:
+        return ml, mr
+    K = camera.K1
+    Z = fb / d[ok]
+    X = np.c_[(xs[ok] - K[0, 2]) * Z / K[0, 0], (ys[ok] - K[1, 2]) * Z / K[1, 1], Z]
+    med = np.median(X, axis=0)
+    far = (np.linalg.norm(X - med, axis=1) > radius) & (X[:, 2] < med[2] - 0.5 * radius)
+    if not far.any() or far.mean() > 0.5:
+        return ml, mr
+    fy, fx, fd = ys[ok][far], xs[ok][far], d[ok][far]
+    out_l = ml.copy()
+    out_l[fy, fx] = False
+    drop_r = np.zeros_like(mr)
+    xr = np.round(fx - fd).astype(int)
+    inside = (xr >= 0) & (xr < W)
+    drop_r[fy[inside], xr[inside]] = True
+    drop_r = cv2.dilate(drop_r.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    out_r = mr & ~drop_r
+    return out_l, (out_r if out_r.sum() >= 0.3 * max(int(mr.sum()), 1) else mr)
+
+
 class _LazyGray:
     """The two frames in grey, converted on first use."""
 
@@ -611,6 +664,28 @@ class StereoHandTracker:
     motion-masked weight peaks as rescue starts (bottle3 640 2.97 -> 3.38 cm), weight peaks
     within 5 sigmas as rescue starts (bottle12 640 4.13 -> 9.43: the box's print scores
     0.93), a model damped on the start frame's other skin-coloured blobs (worse everywhere).
+    `depth_model` (off by default): the skin initialisation's hand masks lose the pixels
+    that dense stereo puts well in front of the hand (`_near_hand_3d`) before the models are
+    built. Why (studio bottle12 640, frames 271-283): the resting hand, seen above the
+    bottle, overlaps the bottle's red cap in the image, so the motion-found hand mask holds
+    the cap (hand posterior 1.0 there) and both trackers later stop on the cap while the
+    hand reaches behind the bottle. Filtered RMSE cm (mean of filter seeds 0-3) / frames
+    > 5 cm, off -> on, same captured runs: bottle12 640 3.46/18.2 -> 3.39/20.5, 320
+    2.09/4.0 -> 2.19/8.2; bottle3 640 1.97/1.0 -> 1.97/1.0, 320 1.92/6.0 -> 1.92/6.0; box1
+    640 1.20 -> 1.22, 320 0.98 -> 0.94; box11 640 1.00 -> 1.01, 320 1.10 -> 1.10; book4
+    640 0.73 -> 0.72, 320 1.01 -> 0.95; book13 0.75 -> 0.75, 1.22 -> 1.22 (the bundled
+    demo bottle and box unchanged to the digit, 2.15 / 1.24 cm): the cap drift
+    goes (raw worst frame bottle12 640 12.7 -> 7.0 cm) but the trackers then stop on the
+    skin-hued table beside the bottle instead, so not the default. Also dropped: every far
+    pixel rather than only nearer ones (bottle12 640 3.30, box1 640 1.28, 320 1.09,
+    bottle12 320 2.21); the mask cut to `skin_mask` pixels (bottle12 320 2.09 -> 2.79,
+    box1 640 1.31); painting grey the start frame's still hand-hued pixels above the table
+    until they change (bottle12 640 3.45 -> 4.06). What remains on bottle12 640 is mostly
+    not drift: its 185 rest frames sit 3.5 cm off (mean error (-3.0, -1.5, -0.4) cm, robot
+    frame: the fingers hang toward the cameras in that rest pose, pulling the segment
+    centre and the hand-frame offset), against 0.4 cm on bottle3; a palm point (distance-
+    transform maximum of the segment's image mask) was worse on every recording (2.8-4.2
+    cm after each recording's own constant offset, against 0.65-2.7).
     `tracker_kw` / `filter_kw` go to `EMShiftTracker` / `ParticleFilter3D`. The filter's
     `pixel_sigma` follows the centres' measured noise over the last `noise_window` frames
     (`estimate_pixel_noise`) unless `filter_kw` fixes it.
@@ -635,7 +710,7 @@ class StereoHandTracker:
                  hand_offset_ref: tuple | np.ndarray | None = None,
                  rescue: bool = True,
                  rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
-                 last_gate: bool = True) -> None:
+                 last_gate: bool = True, depth_model: bool = False) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -645,6 +720,7 @@ class StereoHandTracker:
         self.rescue, self.rescue_ratio = bool(rescue), float(rescue_ratio)
         self.rescue_sigmas = float(rescue_sigmas)
         self.last_gate = bool(last_gate)
+        self.depth_model = bool(depth_model)
         self._jumped = [False, False]
         self._score_hist = (deque(maxlen=50), deque(maxlen=50))
         self.rescues = 0
@@ -760,10 +836,14 @@ class StereoHandTracker:
             return self._not_started()
         self.left_tracker = EMShiftTracker(self.features, **self.tracker_kw)
         self.right_tracker = EMShiftTracker(self.features, **self.tracker_kw)
+        mask_l, mask_r = det_l.mask, det_r.mask
+        if self.depth_model and mask_l is not None and mask_r is not None \
+                and is_rectified(self.camera):
+            mask_l, mask_r = _near_hand_3d(mask_l, mask_r, lefts[-1], rights[-1], self.camera)
         st_l = self.left_tracker.start(lefts[-1], center=det_l.center, cov=det_l.cov,
-                                       mask=det_l.mask)
+                                       mask=mask_l)
         st_r = self.right_tracker.start(rights[-1], center=det_r.center, cov=det_r.cov,
-                                        mask=det_r.mask)
+                                        mask=mask_r)
         self.pf = ParticleFilter3D(self.camera, **self.filter_kw) if self.use_filter else None
         if self.correspondence == "dense" and self.background:
             self._set_background(lefts[-1], st_l)
@@ -1332,7 +1412,11 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     / mean worst frame cm, power 1 -> 8: bottle 640 3.18/11.1 -> 3.08/9.3, 320 3.14/13.5 ->
     2.96/10.4; box 640 1.43/3.1 -> 1.42/2.4, 320 1.80/6.1 -> 1.83/5.7; book 640 1.51/2.8 ->
     1.53/2.8, 320 1.64/3.4 -> 1.66/3.4. The worst frame varies by 2-4 cm with the filter's
-    seed alone (even a 1e-16 change in the inputs): compare variants over seeds.
+    seed alone (even a 1e-16 change in the inputs): compare variants over seeds. Power 4
+    against 8, filter seeds 0-3 on the same captured centres (shipped studio path): box1 640
+    1.20 -> 1.17, 320 0.98 -> 0.91, bottle12 640 3.46 -> 3.44, 320 2.09 -> 2.03, but bottle3
+    640 1.97 -> 2.03 (frames > 5 cm 1.0 -> 3.8), 320 frames > 5 cm 6.0 -> 8.5, book4 320
+    1.01 -> 1.04, box11 320 1.10 -> 1.13 (mean over the 12: 1.453 -> 1.448): kept at 8.
     Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used).
     """
     cl = np.asarray(centers_left, float)
