@@ -213,6 +213,33 @@ def is_rectified(camera: StereoCamera, tol: float = 1e-6) -> bool:
 SGBM_MODE = "3way"
 
 
+def _sgbm_disparity(left_gray: np.ndarray, right_gray: np.ndarray, rows: tuple[int, int],
+                    cols: tuple[int, int], lo: int, num: int, block: int,
+                    mode: str) -> np.ndarray:
+    """StereoSGBM disparities (px, float32) of the left image's rows y0:y1, columns xa:x1
+    (xa far enough left that every searched disparity lo..lo+num stays in the image); the
+    one matcher set-up of the dense functions here. mode "3way" or "sgbm"."""
+    import cv2
+
+    (y0, y1), (xa, x1) = rows, cols
+    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=block,
+                                 P1=8 * block * block, P2=32 * block * block,
+                                 uniquenessRatio=5, disp12MaxDiff=1,
+                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY
+                                 if mode == "3way" else cv2.STEREO_SGBM_MODE_SGBM)
+    disp = sgbm.compute(np.ascontiguousarray(left_gray[y0:y1, xa:x1]),
+                        np.ascontiguousarray(right_gray[y0:y1, xa:x1]))
+    return disp.astype(np.float32) / 16.0
+
+
+def _left_points(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
+                 camera: StereoCamera) -> np.ndarray:
+    """Left-camera 3D points (m) of left pixels (xs, ys) with disparities d (rectified)."""
+    K = camera.K1
+    Z = float(K[0, 0]) * float(np.linalg.norm(camera.T)) / np.asarray(d, np.float64)
+    return np.c_[(xs - K[0, 2]) * Z / K[0, 0], (ys - K[1, 2]) * Z / K[1, 1], Z]
+
+
 def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: TrackState,
                       camera: StereoCamera, disparity_guess: float,
                       search: int | None = None, block: int | None = None,
@@ -232,7 +259,6 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     hardly changes and the points cost 4x less). `gain` (H, W) multiplies each pixel's weight
     (e.g. `background_gain`: pixels that still show the scene as it was before the hand came
     count little). `return_pixels`: also each point's pixel (x, y) in the left image."""
-    import cv2
 
     H, W = left_gray.shape[:2]
     search = max(8, int(round(16 * W / 640.0))) if search is None else int(search)
@@ -245,14 +271,8 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     empty = (np.zeros((0, 3)), np.zeros(0)) + ((np.zeros((0, 2)),) if return_pixels else ())
     if x1 - x0 < block or y1 - y0 < block or x1 <= xa:
         return empty
-    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=block,
-                                 P1=8 * block * block, P2=32 * block * block,
-                                 uniquenessRatio=5, disp12MaxDiff=1,
-                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY
-                                 if (mode or SGBM_MODE) == "3way" else cv2.STEREO_SGBM_MODE_SGBM)
-    disp = sgbm.compute(np.ascontiguousarray(left_gray[y0:y1, xa:x1]),
-                        np.ascontiguousarray(right_gray[y0:y1, xa:x1])).astype(np.float32)
-    disp = disp[::step, x0 - xa::step] / 16.0
+    disp = _sgbm_disparity(left_gray, right_gray, (y0, y1), (xa, x1), lo, num, block,
+                           mode or SGBM_MODE)[::step, x0 - xa::step]
     yy, xx = np.mgrid[y0:y1:step, x0:x1:step]
     c = np.asarray(state.center, float)
     dx, dy = xx - c[0], yy - c[1]
@@ -266,11 +286,7 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     sel = (m2 < n_sigma ** 2) & (disp > lo + 0.5)
     if not sel.any():
         return empty
-    K = camera.K1
-    fb = float(K[0, 0]) * float(np.linalg.norm(camera.T))
-    d = disp[sel].astype(np.float64)
-    Z = fb / d
-    X = np.c_[(xx[sel] - K[0, 2]) * Z / K[0, 0], (yy[sel] - K[1, 2]) * Z / K[1, 1], Z]
+    X = _left_points(xx[sel], yy[sel], disp[sel], camera)
     if return_pixels:
         return X, w[sel].astype(np.float64), np.c_[xx[sel], yy[sel]].astype(np.float64)
     return X, w[sel].astype(np.float64)
@@ -380,6 +396,15 @@ def principal_frame(cov: np.ndarray, view_dir: np.ndarray, reference: np.ndarray
     return np.c_[x, y, np.cross(x, y)]
 
 
+def frame_offset(cov: np.ndarray, p: np.ndarray, offset: np.ndarray,
+                 min_ratio: float = 1.0) -> np.ndarray:
+    """`offset` (3,), given in the principal frame (`principal_frame`) of a hand cloud with
+    covariance `cov` centred at `p` (left camera frame; the view direction is p's), turned
+    into the left camera frame; NaN where the cloud's axes are not defined."""
+    R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=min_ratio)
+    return R @ np.asarray(offset, float).reshape(3)
+
+
 def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: np.ndarray,
                        state: TrackState, tracker: EMShiftTracker, camera: StereoCamera,
                        disparity_guess: float, prior: np.ndarray | None = None,
@@ -446,9 +471,9 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
     if not np.all(np.isfinite(p)):
         return (pts[wv > 0], p_vis, cov_vis, p_vis) if return_cov else p_vis
     if offset_frame is not None:
-        R = principal_frame(cov, p / np.linalg.norm(p))
-        if np.all(np.isfinite(R)):
-            p = p + R @ np.asarray(offset_frame, float).reshape(3)
+        off = frame_offset(cov, p, offset_frame)
+        if np.all(np.isfinite(off)):
+            p = p + off
     return (seg, p, cov, p_vis) if return_cov else p
 
 
@@ -506,18 +531,12 @@ def _near_hand_3d(mask_l: np.ndarray, mask_r: np.ndarray, left_bgr: np.ndarray,
     y0, y1 = max(int(ys.min()) - block, 0), min(int(ys.max()) + block + 1, H)
     x0, x1 = int(xs.min()), min(int(xs.max()) + block + 1, W)
     xa = max(x0 - lo - num, 0)
-    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=block,
-                                 P1=8 * block * block, P2=32 * block * block,
-                                 uniquenessRatio=5, disp12MaxDiff=1)
-    disp = sgbm.compute(np.ascontiguousarray(g[y0:y1, xa:x1]),
-                        np.ascontiguousarray(go[y0:y1, xa:x1])).astype(np.float32) / 16.0
+    disp = _sgbm_disparity(g, go, (y0, y1), (xa, x1), lo, num, block, "sgbm")
     d = disp[ys - y0, xs - xa]
     ok = d > lo + 0.5
     if ok.sum() < 20:
         return ml, mr
-    K = camera.K1
-    Z = fb / d[ok]
-    X = np.c_[(xs[ok] - K[0, 2]) * Z / K[0, 0], (ys[ok] - K[1, 2]) * Z / K[1, 1], Z]
+    X = _left_points(xs[ok], ys[ok], d[ok], camera)
     med = np.median(X, axis=0)
     far = (np.linalg.norm(X - med, axis=1) > radius) & (X[:, 2] < med[2] - 0.5 * radius)
     if not far.any() or far.mean() > 0.5:
@@ -733,7 +752,6 @@ class StereoHandTracker:
         self._vis_last: np.ndarray | None = None
         self._seg_last: np.ndarray | None = None    # segment centre, before hand_offset
         self._off_last: np.ndarray | None = None
-        self._R_last: np.ndarray | None = None
         self.hand_offset_ref = None if hand_offset_ref is None else np.asarray(
             hand_offset_ref, float).reshape(3)
         self.hand_offset_rate = HAND_OFFSET_RATE
@@ -1101,10 +1119,9 @@ class StereoHandTracker:
                                                      self.robot_T_left[2, 3] - self.table_z))
         self._seg_last = p                   # the next frame's depth guess: without the offset
         if self.hand_offset is not None and np.all(np.isfinite(p)):
-            R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=HAND_AXES_RATIO)
-            if np.all(np.isfinite(R)):
-                self._R_last = R
-            off = R @ self.hand_offset if np.all(np.isfinite(R)) else self._off_last
+            off = frame_offset(cov, p, self.hand_offset, min_ratio=HAND_AXES_RATIO)
+            if not np.all(np.isfinite(off)):
+                off = self._off_last
             ref = self.hand_offset_ref
             if off is not None and ref is not None and float(off @ ref) < np.cos(np.radians(
                     HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
