@@ -502,3 +502,55 @@ def test_near_hand_3d_drops_an_object_in_front_of_the_hand():
         # (40 seeds: at most 24 % of the cap kept, its rim; at least 93 % of the hand)
         assert (out & m_cap).sum() < 0.4 * m_cap.sum()
         assert (out & m_hand).sum() > 0.85 * m_hand.sum()
+
+
+def _random_cloud_cov(rng: np.random.Generator, sigmas: np.ndarray) -> np.ndarray:
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return Q @ np.diag(np.asarray(sigmas, float) ** 2) @ Q.T
+
+
+def test_curl_shortening_is_the_major_sigma_shortfall():
+    """Fresh random hand-cloud covariances: the shortfall of the major-axis sigma below the
+    extent, 0 for a cloud longer than it."""
+    from demograsp.tracking.stereo import curl_shortening
+    rng = np.random.default_rng()
+    for _ in range(20):
+        s = np.sort(rng.uniform(0.005, 0.08, 3))[::-1]
+        cov = _random_cloud_cov(rng, s)
+        extent = rng.uniform(0.02, 0.07)
+        assert curl_shortening(cov, extent) == pytest.approx(max(0.0, extent - s[0]), abs=1e-9)
+
+
+def test_curl_term_moves_a_short_cloud_down_in_the_robot_frame():
+    """`hand_curl_up`: a short (curled-hand) cloud's palm offset gains curl_up x shortfall along
+    the robot's up axis, the same offset as without it otherwise; a long (open) cloud's offset
+    is unchanged. Random camera pose, cloud orientation and sizes."""
+    rng = np.random.default_rng()
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    yaw = rng.uniform(-np.pi, np.pi)
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    robot_T_left = make_transform(Rz @ np.array([[0, 0, 1.0], [-1.0, 0, 0], [0, -1.0, 0]]),
+                                  rng.normal(0, 0.3, 3))
+    kw = dict(hand_offset=(-0.0376, 0.0011, 0.0123), hand_curl_extent=0.045)
+    plain = StereoHandTracker(cam, robot_T_left, **kw)
+    curled = StereoHandTracker(cam, robot_T_left, hand_curl_up=-2.0, **kw)
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.8, 1.2)])
+    up_left = robot_T_left[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    for major, short in ((0.03, True), (0.065, False)):
+        cov = _random_cloud_cov(rng, [major, 0.6 * major, 0.3 * major])
+        a = plain._palm_offset(p, cov, tracking=False)
+        b = curled._palm_offset(p, cov, tracking=False)
+        want = -2.0 * (0.045 - major) * up_left if short else np.zeros(3)
+        np.testing.assert_allclose(b - a, want, atol=1e-12)
+        if short:   # 3 cm down in the robot frame for a 1.5 cm shortfall
+            assert (robot_T_left[:3, :3] @ (b - a))[2] == pytest.approx(-0.03, abs=1e-9)
+
+
+def test_curl_hints_reach_the_tracker_and_bad_ones_are_refused(tmp_path):
+    from demograsp.errors import RecordingError
+    from demograsp.tracking.stereo import hint_tracker_kwargs, tracking_hints
+    h = tracking_hints({"tracking": {"palm_offset_curl_up": "-2.5", "hand_curl_extent_m": 0.04}})
+    kw = hint_tracker_kwargs(h)
+    assert kw["hand_curl_up"] == -2.5 and kw["hand_curl_extent"] == 0.04
+    with pytest.raises(RecordingError, match="palm_offset_curl_up"):
+        tracking_hints({"tracking": {"palm_offset_curl_up": [1, 2]}}, tmp_path / "r.json")

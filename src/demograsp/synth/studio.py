@@ -303,6 +303,13 @@ def _demo_table(plan: StudioPlan, fps: float) -> dict[str, np.ndarray]:
 HAND_PALM_OFFSET_SEGMENT = (-0.0376, 0.0011, 0.0123)
 HAND_PALM_OFFSET_SEGMENT_LEFT = (-0.0209, -0.0120, 0.0352)   # the constant one, the fallback
 HAND_PALM_OFFSET_LEFT = (-0.0015, -0.0006, 0.0030)
+# A hand curled round an object (the bottle's cylindrical grasp) shows a short segment cloud
+# of finger backs whose centre sits above the palm centre: where the cloud's major-axis sigma
+# is below HAND_CURL_EXTENT (the shortest resting, open hand of the same three recordings,
+# 4.4 cm) the per-frame offset gains HAND_CURL_UP x the shortfall along the robot's up axis
+# (a robust fit over their frames of both sizes, after HAND_PALM_OFFSET_SEGMENT).
+HAND_CURL_UP = -2.18
+HAND_CURL_EXTENT = 0.045
 
 
 def studio_tracking_hints() -> dict:
@@ -314,7 +321,8 @@ def studio_tracking_hints() -> dict:
             "correspondence": "dense", "match_search": 6, "init_wait_frames": 5,
             "hand_point": "segment", "table_z_robot": scene.TABLE_TOP_Z,
             "palm_offset_hand": list(HAND_PALM_OFFSET_SEGMENT),
-            "palm_offset_hand_ref_left": list(HAND_PALM_OFFSET_SEGMENT_LEFT)}
+            "palm_offset_hand_ref_left": list(HAND_PALM_OFFSET_SEGMENT_LEFT),
+            "palm_offset_curl_up": HAND_CURL_UP, "hand_curl_extent_m": HAND_CURL_EXTENT}
 
 
 def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, seed: int = 0,

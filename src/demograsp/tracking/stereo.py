@@ -346,6 +346,15 @@ HAND_OFFSET_MAX_DEG = 45.0
 SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as table
 
 
+def curl_shortening(cov: np.ndarray, extent: float) -> float:
+    """How far (m) the hand cloud's major-axis standard deviation (sqrt of the largest
+    eigenvalue of `cov`) falls short of `extent`; 0 when it is longer. Why: a hand curled round
+    an object (the studio bottle's cylindrical grasp) shows a shorter cloud whose centre (the
+    backs of the fingers) sits above the palm centre (`StereoHandTracker` `hand_curl_up`)."""
+    ev = np.linalg.eigvalsh(np.asarray(cov, float))
+    return max(0.0, float(extent) - float(np.sqrt(max(float(ev[-1]), 0.0))))
+
+
 def hand_posterior_image(tracker: EMShiftTracker, frame_bgr: np.ndarray,
                          box: tuple[int, int, int, int]) -> np.ndarray | None:
     """P(hand | feature bin) of every pixel of `box` (x0, y0, x1, y1), averaged over 3x3
@@ -639,6 +648,39 @@ class StereoHandTracker:
     -> 2.12 -> 2.23, bottle12 4.12 -> 3.61 -> 3.45; 320: box1 1.86 -> 1.37 -> 0.99, box11
     2.06 -> 1.11 -> 1.08, book4 1.55 -> 1.24 -> 0.99, book13 1.91 -> 1.41 -> 1.24, bottle3
     2.77 -> 2.31 -> 2.50, bottle12 3.47 -> 2.52 -> 2.30.
+    `hand_curl_up` (m per m, 0 = off) with `hand_curl_extent` (m): the per-frame offset gains
+    `hand_curl_up` x `curl_shortening` (how far the segment cloud's major-axis sigma is below
+    the extent) along the robot's up axis (`robot_T_left`). Why (error decomposed by phase,
+    8 filter seeds): the bottle's grasp phase was the largest component left on the held-out
+    bottle3 640 (46 % of its squared error; a steady (-0.5, +0.7, +3.2) cm, robot frame; 2.4
+    cm high at 320, bottle12 2.5, the demo bottle 1.9): the hand curled round the bottle shows
+    a short cloud (major sigma 3.3-3.9 cm against 6-7 cm open) of finger backs above the palm
+    centre. The studio hints (extent 4.5 cm: the shortest resting, open hand of the
+    calibration recordings 11/12/13; up -2.18, a robust fit over their frames; nothing else
+    changed), filtered RMSE cm / worst frame / frames > 5 cm, mean over filter seeds 0-7, same
+    tracks, off -> on: 640 bottle3 1.97/6.0/1.0 -> 1.36/6.2/1.1 (raw 2.02 -> 1.40), bottle12
+    3.46/7.2/18 -> 3.32/7.3/17, box1 1.19, book4 0.73, box11 1.01, book13 0.75 unchanged; 320
+    bottle3 1.98/7.2/7.6 -> 1.61/6.6/7.0, bottle12 2.10 -> 2.05, box1 0.99 -> 1.06 (raw 0.94
+    -> 1.02: its grasp clouds are short too -- box-top points in the segment -- and not
+    curled), book4 / box11 / book13 unchanged; bundled demo bottle (seed 0) 2.15/12.2/26 ->
+    1.94/11.7/23, demo box / book unchanged (`demograsp demo` evaluation, all tracked frames:
+    bottle 2.35/14.3 -> 2.17/17.4 cm; filter seeds 0-5 2.53/16.1 -> 2.37/17.3, the worst frame
+    one where both views are lost and the filter coasts); throughput unchanged (bottle3 640,
+    same run: 82.0 -> 83.1 pairs/s). Measured and dropped on the same captured clouds
+    (offsets refitted on the calibration recordings each time): a curl term in the principal
+    frame (3 factors: bottle3 640 1.46, but the demo bottle 2.15 -> 2.62 -- the lateral part
+    flips with the side the bottle is gripped from; without it 2.32); the cloud's median, its
+    kernel-density mode, the mean trimmed along the viewing ray or along the finger axis,
+    offsets along the mean viewing ray (with or without a constant or the principal axes): no
+    better than the principal-frame offset (held-out per-frame RMSE 1.36-2.2 against 1.46
+    cm); the filter's measurement weight scaled by the cloud's point count against its
+    running median (bottle3 640 1.97 -> 1.94, book13 320 1.22 -> 1.30); `accel_sigma` 8 or
+    12 in place of 4 (16 filter seeds: bottle3 640 1.43 -> 1.54 / 1.48, bottle3 320 1.58 ->
+    1.52); EM weights of pixels still equal to the start frame (both views) damped to 0.05,
+    alone or with `depth_model` (seed 0: bottle3 640 2.01 -> 2.36, box1 640 1.27 -> 1.40 /
+    1.36, bottle12 640 3.45 -> 3.33 / 3.25); the segment's points still equal to the start
+    frame (`background_gain` over the 4-sigma window: the box top, the cap) left out (seed 0:
+    box1 640 1.27 -> 1.64, bottle3 640 1.37 -> 1.47, book4 640 0.74 -> 0.72).
     A view lost (or dropped as inconsistent) for `reseed_after` frames while the other tracks
     is re-seeded: the good view's hand region is searched along the epipolar line in the
     lost view (`epipolar_box`, depths within `reseed_depth` of the filter's estimate) and the
@@ -727,6 +769,7 @@ class StereoHandTracker:
                  hand_point: str = "visible", table_z: float | None = None,
                  hand_offset: tuple | np.ndarray | None = None,
                  hand_offset_ref: tuple | np.ndarray | None = None,
+                 hand_curl_up: float = 0.0, hand_curl_extent: float = 0.045,
                  rescue: bool = True,
                  rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
                  last_gate: bool = True, depth_model: bool = False) -> None:
@@ -755,6 +798,8 @@ class StereoHandTracker:
         self.hand_offset_ref = None if hand_offset_ref is None else np.asarray(
             hand_offset_ref, float).reshape(3)
         self.hand_offset_rate = HAND_OFFSET_RATE
+        self.hand_curl_up = float(hand_curl_up)
+        self.hand_curl_extent = float(hand_curl_extent)
         self.table_z = None if table_z is None else float(table_z)
         self.hand_offset = None if hand_offset is None else np.asarray(hand_offset,
                                                                        float).reshape(3)
@@ -1119,18 +1164,7 @@ class StereoHandTracker:
                                                      self.robot_T_left[2, 3] - self.table_z))
         self._seg_last = p                   # the next frame's depth guess: without the offset
         if self.hand_offset is not None and np.all(np.isfinite(p)):
-            off = frame_offset(cov, p, self.hand_offset, min_ratio=HAND_AXES_RATIO)
-            if not np.all(np.isfinite(off)):
-                off = self._off_last
-            ref = self.hand_offset_ref
-            if off is not None and ref is not None and float(off @ ref) < np.cos(np.radians(
-                    HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
-                off = ref        # the cloud's axes are not the hand's (a flat or turned hand)
-            if off is not None and prior is not None and self._off_last is not None:
-                # the hand turns smoothly; the cloud's axes can swap from one frame to the next
-                step = off - self._off_last
-                n, top = float(np.linalg.norm(step)), self.hand_offset_rate / self.fps
-                off = self._off_last + (step * (top / n) if n > top else step)
+            off = self._palm_offset(p, cov, prior is not None)
             if off is not None:
                 p = p + off
             self._off_last = off
@@ -1143,6 +1177,37 @@ class StereoHandTracker:
             if float(dv @ np.linalg.inv(st_l.cov) @ dv) > 2.5 ** 2:
                 p = np.full(3, np.nan)
         return pts, p, cov
+
+    def _palm_offset(self, p: np.ndarray, cov: np.ndarray, tracking: bool) -> np.ndarray | None:
+        """The segment centre -> palm centre offset of this frame (left frame, m; None before
+        any is known): `hand_offset` in the cloud's principal frame (`principal_frame`), the
+        last one where the axes are undefined, `hand_offset_ref` where it turns more than
+        `HAND_OFFSET_MAX_DEG` from it, plus the curl term (`hand_curl_up`), turned at most
+        `hand_offset_rate` m/s from the last frame's while `tracking` (not after a restart)."""
+        assert self.hand_offset is not None
+        R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=HAND_AXES_RATIO)
+        off = R @ self.hand_offset               # NaN where the cloud's axes are undefined
+        extra = np.zeros(3)
+        if self.hand_curl_up and np.all(np.isfinite(off)):
+            # a curled hand's palm centre lies below its cloud's centre (robot up, left frame)
+            extra = (self.hand_curl_up * curl_shortening(cov, self.hand_curl_extent)
+                     * self.robot_T_left[2, :3])
+        ref = self.hand_offset_ref
+        if not np.all(np.isfinite(off)):
+            off, extra = self._off_last, np.zeros(3)
+            if self.hand_curl_up:
+                ref = None         # the last offset (its curl part included) as it was
+        if off is not None and ref is not None and float(off @ ref) < np.cos(np.radians(
+                HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
+            off, extra = ref, np.zeros(3)       # the cloud's axes are not the hand's
+        if off is not None:
+            off = off + extra
+        if off is not None and tracking and self._off_last is not None:
+            # the hand turns smoothly; the cloud's axes can swap from one frame to the next
+            step = off - self._off_last
+            n, top = float(np.linalg.norm(step)), self.hand_offset_rate / self.fps
+            off = self._off_last + (step * (top / n) if n > top else step)
+        return off
 
     def _combine(self, st_l: TrackState, st_r: TrackState, left: np.ndarray,
                  right: np.ndarray, reinit: bool) -> StereoState:
@@ -1654,6 +1719,10 @@ def hint_tracker_kwargs(hints: dict) -> dict:
         kw["hand_offset"] = np.asarray(hints["palm_offset_hand"], float)
     if "palm_offset_hand_ref_left" in hints:
         kw["hand_offset_ref"] = np.asarray(hints["palm_offset_hand_ref_left"], float)
+    if "palm_offset_curl_up" in hints:
+        kw["hand_curl_up"] = float(hints["palm_offset_curl_up"])
+    if "hand_curl_extent_m" in hints:
+        kw["hand_curl_extent"] = float(hints["hand_curl_extent_m"])
     return kw
 
 
@@ -1670,7 +1739,11 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     centre in the segment's principal frame, m, `hand_point="segment"` only: applied per
     frame before the filter; `palm_offset_left` is then what remains),
     `palm_offset_hand_ref_left` [dx, dy, dz] (the constant segment-centre -> palm offset, left
-    frame, m: used where the per-frame one turns more than `HAND_OFFSET_MAX_DEG` from it)."""
+    frame, m: used where the per-frame one turns more than `HAND_OFFSET_MAX_DEG` from it),
+    `palm_offset_curl_up` (m per m) and `hand_curl_extent_m` (m): the per-frame offset gains
+    curl_up x (how far the segment cloud's major-axis sigma is below the extent,
+    `curl_shortening`) along the robot's up axis, for a hand curled round an object
+    (`StereoHandTracker` `hand_curl_up`)."""
     from demograsp.errors import RecordingError
 
     h = (meta or {}).get("tracking") or {}
@@ -1701,6 +1774,12 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
             raise RecordingError("tracking.palm_offset_hand_ref_left must be [dx, dy, dz]",
                                  source)
         out["palm_offset_hand_ref_left"] = off
+    for key in ("palm_offset_curl_up", "hand_curl_extent_m"):
+        if key in out:
+            try:
+                out[key] = float(out[key])
+            except (TypeError, ValueError):
+                raise RecordingError(f"tracking.{key} must be a number", source) from None
     if "table_z_robot" in out:
         try:
             out["table_z_robot"] = float(out["table_z_robot"])
