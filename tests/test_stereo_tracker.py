@@ -504,6 +504,34 @@ def test_near_hand_3d_drops_an_object_in_front_of_the_hand():
         assert (out & m_hand).sum() > 0.85 * m_hand.sum()
 
 
+def test_near_hand_3d_with_a_floor_drops_what_lies_on_it():
+    """`depth_model_table`: with a floor plane cutting through the lower rim of the hand (a
+    fresh random ball), the mask pixels whose 3D points lie below `above` over it go (both
+    views); the hand's upper part stays. No floor: nothing is dropped."""
+    from demograsp.tracking.stereo import _near_hand_3d
+    rng = np.random.default_rng()
+    size = (320, 240)
+    cam = StereoCamera.ideal(size, 60.0, 0.10)
+    bg = grey_background(size[1], size[0], rng)
+    hand = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.03, 0.03), rng.uniform(0.9, 1.1)])
+    views = [render_ball(cam, hand, v, bg, rng) for v in ("left", "right")]
+    masks = [np.any(im != bg, axis=2) for im in views]
+    # "up" is -y in the left camera frame; the floor 0.6 radii below the centre
+    floor = (np.array([0.0, -1.0, 0.0]), hand[1] + 0.6 * RADIUS)
+    same = _near_hand_3d(masks[0], masks[1], views[0], views[1], cam)
+    assert all(np.array_equal(a, b) for a, b in zip(same, masks))
+    ml, mr = _near_hand_3d(masks[0], masks[1], views[0], views[1], cam, floor=floor,
+                           above=0.0)
+    K = cam.K1
+    row = lambda y: K[1, 1] * y / hand[2] + K[1, 2]      # image row of a height on the ball
+    ys = np.nonzero(masks[0])[0]
+    low, high = ys > row(hand[1] + 0.75 * RADIUS), ys < row(hand[1] + 0.3 * RADIUS)
+    kept = ml[masks[0]]
+    assert low.sum() > 10 and high.sum() > 50
+    assert kept[low].mean() < 0.3 and kept[high].mean() > 0.9
+    assert 0.5 * masks[1].sum() < mr.sum() < masks[1].sum()
+
+
 def _random_cloud_cov(rng: np.random.Generator, sigmas: np.ndarray) -> np.ndarray:
     Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     return Q @ np.diag(np.asarray(sigmas, float) ** 2) @ Q.T

@@ -516,14 +516,17 @@ def background_gain(gray: np.ndarray, background: np.ndarray, known: np.ndarray,
 
 
 def _near_hand_3d(mask_l: np.ndarray, mask_r: np.ndarray, left_bgr: np.ndarray,
-                  right_bgr: np.ndarray, camera: StereoCamera, radius: float = 0.15
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  right_bgr: np.ndarray, camera: StereoCamera, radius: float = 0.15,
+                  floor: tuple[np.ndarray, float] | None = None,
+                  above: float = SEGMENT_ABOVE_TABLE) -> tuple[np.ndarray, np.ndarray]:
     """`StereoHandTracker(depth_model=True)`: the two hand detections' masks less the pixels
     whose dense-stereo 3D point (StereoSGBM over the left mask's box, a rectified pair) lies
     farther than `radius` m from the median of the left mask's points; the right mask loses
     the same points, shifted by their disparity. Pixels without a disparity stay. Why: the
     resting hand seen above a bottle overlaps the bottle's red cap in the image (30 cm nearer
-    the cameras); a model that learned the cap's colours slid onto it during the reach."""
+    the cameras); a model that learned the cap's colours slid onto it during the reach.
+    `floor` (n, d; height over the table n . p + d, left frame): the points less than `above`
+    over it go too (`depth_model_table`), unless they are most of the mask."""
     import cv2
 
     ml, mr = np.asarray(mask_l, bool), np.asarray(mask_r, bool)
@@ -548,7 +551,13 @@ def _near_hand_3d(mask_l: np.ndarray, mask_r: np.ndarray, left_bgr: np.ndarray,
     X = _left_points(xs[ok], ys[ok], d[ok], camera)
     med = np.median(X, axis=0)
     far = (np.linalg.norm(X - med, axis=1) > radius) & (X[:, 2] < med[2] - 0.5 * radius)
-    if not far.any() or far.mean() > 0.5:
+    if far.mean() > 0.5:
+        far[:] = False
+    if floor is not None:
+        table = X @ np.asarray(floor[0], float) + float(floor[1]) < above
+        if table.mean() <= 0.5:
+            far |= table
+    if not far.any():
         return ml, mr
     fy, fx, fd = ys[ok][far], xs[ok][far], d[ok][far]
     out_l = ml.copy()
@@ -747,6 +756,34 @@ class StereoHandTracker:
     centre and the hand-frame offset), against 0.4 cm on bottle3; a palm point (distance-
     transform maximum of the segment's image mask) was worse on every recording (2.8-4.2
     cm after each recording's own constant offset, against 0.65-2.7).
+    `depth_model_table` (m, 0 = off; with `depth_model` and `table_z`): the start masks also
+    lose the pixels whose dense 3D point lies less than this over the table top (skin-hued
+    wood). Filtered RMSE cm / worst / frames > 5 cm, filter seeds 0-7, same code, shipped ->
+    `depth_model` -> with 0.02: 640 bottle3 1.36/6.2/1.1 -> 1.36/6.2/1.1 -> 1.32/4.9/0.4,
+    bottle12 3.32/7.3/16.5 -> 3.21/6.9/18.6 -> 3.20/7.2/18.6, box1 1.19 -> 1.23 -> 1.30
+    (book4 0.73, box11 1.01, book13 0.75 -> 0.70, 0.95, 0.76 with it); 320 bottle3
+    1.61/6.6/7.0 -> 1.61 -> 1.54/5.9/5.1, bottle12 2.05/6.2/3.6 -> 2.13/7.4/8.6 ->
+    2.11/7.7/9.2, box1 1.06 -> 0.99 (book4 0.97, box11 1.12, book13 1.23 -> 0.98, 1.15,
+    1.25); 0.01: bottle3 640 1.34, box1 640 1.27, bottle12 320 2.16. Not the default: box1
+    640 and bottle12 320 get worse (on box1 the cut takes finger tips of the resting hand,
+    6 cm over the table). On bottle3 the start mask holds no cap at all (`depth_model`
+    drops nothing there, the table cut 6 of 2833 left pixels): its reach drift (frames
+    224-235, the left centre 15-34 px off, on the cap and the fingers over it) comes from
+    cap colours the model scores high without having seen them, which no start-mask change
+    reaches; its small gain here is of the size that a few changed mask pixels give.
+    Measured and dropped: the EM mean-shift weights of pixels the start frame's dense stereo
+    put on the table (< 2 cm) and that still look as then (largest BGR difference <= 12),
+    damped, with `depth_model_table`: x0.3 / x0.05 bottle3 640 1.41 / 1.49, 320 1.64 /
+    2.35, bottle12 640 3.23, 320 2.29, box1 640 1.32 (x0.3), at 25-27 pairs/s at 640
+    against 38-49 in neighbouring runs (the change test over both whole frames; loaded
+    machine); with a grey-level change test x0.05 was worse still (seed 0: bottle3 640
+    1.72, 320 2.79 cm). Also dropped (so that the cap's colours meet the model's
+    background): `EMShiftTracker`'s start ring (whose histogram damps the model and sets
+    the hand posterior) widened from 4 to 6 / 5 sigmas, seed 0, shipped -> 6 / 5: bottle3
+    640 1.37 -> 1.45 / 1.41, 320 1.66 -> 1.37 / 2.17, bottle12 640 3.41 -> 2.63 / 3.04,
+    320 1.99 -> 5.87 / 3.29 (worst 27 / 17 cm), box1 640 1.27 -> 1.19 / 1.20, 320 0.99 ->
+    1.35 / 1.41; 6 sigmas for the model's damping only (the posterior's ring kept): bottle12
+    320 3.51, 640 3.35, bottle3 320 1.48, 640 1.46, box1 640 1.25, 320 1.52.
     `tracker_kw` / `filter_kw` go to `EMShiftTracker` / `ParticleFilter3D`. The filter's
     `pixel_sigma` follows the centres' measured noise over the last `noise_window` frames
     (`estimate_pixel_noise`) unless `filter_kw` fixes it.
@@ -772,7 +809,8 @@ class StereoHandTracker:
                  hand_curl_up: float = 0.0, hand_curl_extent: float = 0.045,
                  rescue: bool = True,
                  rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
-                 last_gate: bool = True, depth_model: bool = False) -> None:
+                 last_gate: bool = True, depth_model: bool = False,
+                 depth_model_table: float = 0.0) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -783,6 +821,7 @@ class StereoHandTracker:
         self.rescue_sigmas = float(rescue_sigmas)
         self.last_gate = bool(last_gate)
         self.depth_model = bool(depth_model)
+        self.depth_model_table = float(depth_model_table)
         self._jumped = [False, False]
         self._score_hist = (deque(maxlen=50), deque(maxlen=50))
         self.rescues = 0
@@ -902,7 +941,10 @@ class StereoHandTracker:
         mask_l, mask_r = det_l.mask, det_r.mask
         if self.depth_model and mask_l is not None and mask_r is not None \
                 and is_rectified(self.camera):
-            mask_l, mask_r = _near_hand_3d(mask_l, mask_r, lefts[-1], rights[-1], self.camera)
+            floor = None if self.table_z is None or self.depth_model_table <= 0 else (
+                self.robot_T_left[2, :3], self.robot_T_left[2, 3] - self.table_z)
+            mask_l, mask_r = _near_hand_3d(mask_l, mask_r, lefts[-1], rights[-1], self.camera,
+                                           floor=floor, above=self.depth_model_table)
         st_l = self.left_tracker.start(lefts[-1], center=det_l.center, cov=det_l.cov,
                                        mask=mask_l)
         st_r = self.right_tracker.start(rights[-1], center=det_r.center, cov=det_r.cov,
