@@ -21,8 +21,14 @@ of a track is drawn from any held-out voice or real speaker). `--model-cache DIR
 fold models, so that variants are compared on the same models and tracks. The error lines
 say which keyword of which voice was heard as which word (or missed) and which spoken word
 raised a false alarm; the per-voice lines count each voice's misses and false alarms.
+Methods named `conv*` train the convolutional network (`speech.ConvKeywordClassifier`) of
+each fold on the SAME training tracks as the fold's MLP, through the PyTorch environment
+(`data/speech/train_conv.py` as a subprocess, options per method from `--conv-params`);
+a suffix `-tNN` evaluates a model at threshold NN / 100 (`classifier-t50`, `conv-t40`).
 
     python benchmarks/bench_speech.py [--quick] [--json OUT] [--methods classifier,sphinx]
+    python benchmarks/bench_speech.py --methods classifier,conv --conv-params \
+        '{"conv": {"n_models": 3}}' --model-cache DIR
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -190,6 +197,11 @@ def detect(audio: np.ndarray, method: str, models: dict, args) -> list[S.Word]:
     if method == "classifier-adwhole":   # the second pass comparing whole words
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
                               adapt={"window": "whole", "factor": 1.6})
+    if method.startswith("conv"):         # a conv keyword model of this fold (--conv-params)
+        base, _, thr = method.rpartition("-t")
+        if base and thr.isdigit():         # conv-t50: that model with threshold 0.50
+            return S.detect_words(audio, S.SR, model=models[base], threshold=int(thr) / 100)
+        return S.detect_words(audio, S.SR, model=models[method])
     if method == "classifier-tta":
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
                               warps=tuple(float(w) for w in args.warps.split(",")))
@@ -233,6 +245,13 @@ def main(argv=None) -> int:
     ap.add_argument("--model-cache", metavar="DIR",
                     help="load each fold's classifier from DIR/fold<g>.npz when there (same "
                          "recipe flags!), else train it and save it there")
+    ap.add_argument("--conv-params", default="{}", metavar="JSON",
+                    help="options of each conv method's trainer (data/speech/train_conv.py "
+                         "DEFAULTS), e.g. '{\"conv\": {}, \"conv-wide\": {\"channels\": "
+                         "[16, 32, 32]}}'; a method named conv* trains its fold models through "
+                         "the PyTorch environment on the same training tracks as the MLP")
+    ap.add_argument("--torch-python", default=None,
+                    help="python of the PyTorch environment (default .venv-torch/bin/python)")
     ap.add_argument("--only-shipped", action="store_true",
                     help="only the shipped model (no held-out folds)")
     args = ap.parse_args(argv)
@@ -264,20 +283,49 @@ def main(argv=None) -> int:
         train_voices = train_voices_for(test_voices, {v for v, _ in train_library})
         assert not set(train_voices) & set(test_voices)
         models = {}
+        focus_voices = [v for v in train_voices if not v.startswith(("xe-", "xf-", "xv-"))]
         if any(m.startswith("classifier") for m in methods):
             t0 = time.perf_counter()
             kw = {"vtlp": args.vtlp, "rate_jitter": args.rate_jitter,
                   "hidden": (args.hidden,), "focus_share": args.focus_share,
                   "lifter": args.lifter,
-                  "focus_voices": [v for v in train_voices
-                                   if not v.startswith(("xe-", "xf-", "xv-"))]}
+                  "focus_voices": focus_voices}
             cached = Path(args.model_cache) / f"fold{g + 1}.npz" if args.model_cache else None
             if cached is not None and cached.is_file():
-                models["classifier"] = S.KeywordClassifier.load(cached)
+                models["classifier"] = S.load_keyword_model(cached)
             else:
                 models["classifier"] = S.train_keyword_model(
                     voices=train_voices, clips=train_library, **kw, n_tracks=n_train,
                     seed=args.seed + g, out=cached)
+                t_train.append(time.perf_counter() - t0)
+        conv_methods = sorted({m.rpartition("-t")[0] if m.rpartition("-t")[2].isdigit()
+                               else m for m in methods if m.startswith("conv")})
+        if conv_methods:
+            import importlib.util
+
+            spec = importlib.util.spec_from_file_location(
+                "train_conv", ROOT / "src" / "demograsp" / "data" / "speech" / "train_conv.py")
+            TC = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(TC)
+            conv_params = json.loads(args.conv_params)
+            XY = None
+            for m in conv_methods:
+                cached = Path(args.model_cache) / f"fold{g + 1}_{m}.npz" \
+                    if args.model_cache else None
+                if cached is not None and cached.is_file():
+                    models[m] = S.load_keyword_model(cached)
+                    continue
+                t0 = time.perf_counter()
+                if XY is None:   # the same training tracks as the fold's MLP
+                    XY = S.make_training_set(
+                        n_train, voices=train_voices, clips=train_library, seed=args.seed + g,
+                        vtlp=args.vtlp, rate_jitter=args.rate_jitter,
+                        focus_voices=focus_voices, focus_share=args.focus_share,
+                        features="windows")
+                out = cached or Path(tempfile.mkdtemp(prefix="kwconv-")) / f"fold{g + 1}.npz"
+                TC.train_subprocess(*XY, out, python=args.torch_python,
+                                    **{"seed": args.seed + g, **conv_params.get(m, {})})
+                models[m] = S.load_keyword_model(out)
                 t_train.append(time.perf_counter() - t0)
         fold_words = sorted({w for v, w in library if v in set(test_voices)} | set(SIMILAR))
         for snr in snrs:
@@ -304,7 +352,7 @@ def main(argv=None) -> int:
         print(f"fold {g + 1}/{len(groups)} done (held out: {', '.join(test_voices[:2])} + "
               f"{len(test_voices) - 2} real speakers)", file=sys.stderr, flush=True)
 
-    shipped = S.KeywordClassifier.load(args.model) if args.model else S.default_model()
+    shipped = S.load_keyword_model(args.model) if args.model else S.default_model()
     if "classifier" in methods and not args.no_shipped:
         # the shipped model on tracks of every voice and speaker: NOT held out (it was trained
         # on these voices/speakers, with other noise, rates and word orders) — what studio

@@ -9,20 +9,31 @@ found only 25–75 % of the words at 10 dB here, with false alarms on "star", "s
    is a low percentile over a few seconds, a frame is speech when it stands out of that floor;
    short gaps (the closure before the "p" of "stop") are bridged.
 2. Each segment is classified as one of the words or "other". Two interchangeable back-ends:
-   - `method="classifier"` (default): an ensemble of three small neural networks (scikit-learn
-     MLP) on the segment's floor-normalised log-mel energies (its first second and a window
-     around its end, where the final t / k / p burst tells start from stark and stop from
-     stock). Every word is its own class, the near-misses drawn four times as often. Trained on
-     synthetic studio tracks (`make_training_set`) built from word clips at 0–30 dB in pink or
-     babble noise; the shipped weights (`data/speech/keyword_model.npz`, see
-     `data/speech/make_model.py`) learned from the 8 studio voices, 84 training-only voices
-     (`training_clips`) and real Speech Commands recordings, with speaking-rate and
+   - `method="classifier"` (default) with one of two model kinds (the npz says which,
+     `load_keyword_model`). The shipped one is `ConvKeywordClassifier`: three small
+     convolutional networks on the segment's log-mel image (`segment_windows`: 20 ms x 40
+     bands, the first second and the 0.4 s around its end), trained offline with PyTorch
+     (`data/speech/train_conv.py`), run with numpy. Held out (voices and real speakers never
+     trained on; `benchmarks/bench_speech.py`, 4 folds x 4 tracks x 60 s, the same tracks
+     and training tracks for both) keyword F1 at 20 / 10 / 5 dB: conv ensemble 0.89 / 0.87 /
+     0.83, the MLP below 0.87 / 0.78 / 0.72 — convolutions see a formant pattern or a final
+     burst a band or a few frames away as the same, where the MLP on pooled cells learned
+     the training voices' positions. Its threshold (0.5, saved with it) was chosen on
+     those folds. The MLP kind, `KeywordClassifier` (`make_model.py` without `--conv`): an
+     ensemble of three scikit-learn MLPs on the same windows pooled over 40 ms x 2 bands
+     (`segment_features`). Both: every word is its own class, the near-misses (where the
+     final t / k / p burst tells start from stark and stop from stock) drawn four times as
+     often; trained on synthetic studio tracks (`make_training_set`) built from word clips
+     at 0–30 dB in pink or babble noise; the shipped weights (`data/speech/keyword_model.npz`,
+     see `data/speech/make_model.py`) learned from the 8 studio voices, 84 training-only
+     voices (`training_clips`) and real Speech Commands recordings, with speaking-rate and
      vocal-tract-length augmentation: with only the 6 voices of a benchmark fold, voices it
-     had never heard scored F1 0.66 at 10 dB. Options measured on held-out voices
-     (`benchmarks/bench_speech.py`): a cepstral lifter (`KeywordClassifier(lifter=16)`),
-     festival voices (`make_clips.py --extra --festival`), warp averaging at test time
+     had never heard scored F1 0.66 at 10 dB. Options measured for the MLP on held-out
+     voices and not better: a cepstral lifter (`KeywordClassifier(lifter=16)`), festival
+     voices (`make_clips.py --extra --festival`), warp averaging at test time
      (`detect_words(warps=)`).
-     `train_keyword_model(clips=load_word_clips(folder))` trains other words.
+     `train_keyword_model(clips=load_word_clips(folder))` trains an MLP for other words
+     (a conv net: `make_training_set(features="windows")` + `data/speech/train_conv.py`).
    - `method="sphinx"`: pocketsphinx (its bundled English model) decodes each segment as one
      word of a JSGF grammar `keywords | filler words` with `bestpath=False`; any word of the CMU
      dictionary, no training — but it fails in noise (benchmark).
@@ -225,6 +236,23 @@ def segment_features(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarr
         (N_MELS // FEAT_FPOOL) + 2
     if not segments:
         return np.zeros((0, n_feat), dtype=np.float32)
+    W, E, dur = _windows(D, segments)
+    W, E = _pool(W), _pool(E)
+    dur = dur[:, None]
+    peak = W.max(axis=1, keepdims=True)
+    feats = np.concatenate([W / 10.0, E / 10.0, dur, peak / 10.0], axis=1)
+    return feats.astype(np.float32)
+
+
+CONV_TPOOL = 2                                           # 20 ms per column of the conv input
+CONV_T = (FEAT_PRE + FEAT_LEN) // CONV_TPOOL + 2 + (END_PRE + END_POST) // CONV_TPOOL  # 74
+
+
+def _windows(D: np.ndarray, segments: list[tuple[int, int]]
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unpooled windows behind `segment_features`: (n, 105, N_MELS) from 5 frames before
+    each onset (masked from 0.25 s after its end), (n, 40, N_MELS) around its end, and the
+    durations (s); energies clipped to 0–40 dB."""
     T = D.shape[0]
     pad = max(FEAT_PRE, END_PRE)
     Dp = np.concatenate([np.zeros((pad, N_MELS), np.float32),
@@ -236,11 +264,31 @@ def segment_features(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarr
     W = Dp[pad + on[:, None] + rel]                                       # (n, t, bands)
     W = W * ((rel <= (off - on)[:, None] + FEAT_TAIL) & (on[:, None] + rel < T))[:, :, None]
     E = Dp[pad + off[:, None] + np.arange(-END_PRE, END_POST)[None, :]]
-    W, E = _pool(W), _pool(E)
-    dur = np.minimum((off - on) * HOP / SR, 2.0)[:, None]
-    peak = W.max(axis=1, keepdims=True)
-    feats = np.concatenate([W / 10.0, E / 10.0, dur, peak / 10.0], axis=1)
-    return feats.astype(np.float32)
+    dur = np.minimum((off - on) * HOP / SR, 2.0)
+    return W, E, dur
+
+
+def segment_windows(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarray:
+    """(n_segments, CONV_T * N_MELS + 2): the input of `ConvKeywordClassifier`, flattened
+    so that it is an ordinary 2-D feature matrix. Per segment a (CONV_T, N_MELS) image in
+    dB/10 — the first second from its onset and, after two empty columns, the 0.4 s around
+    its end (the same windows as `segment_features`), pooled over 20 ms only and not over
+    bands, so that the convolutions see formant shapes and the final burst — then its
+    duration (s) and peak (dB/10)."""
+    n_feat = CONV_T * N_MELS + 2
+    if not segments:
+        return np.zeros((0, n_feat), dtype=np.float32)
+    W, E, dur = _windows(D, segments)
+    n = len(segments)
+
+    def tpool(A: np.ndarray) -> np.ndarray:
+        t = A.shape[1] // CONV_TPOOL
+        return A[:, : t * CONV_TPOOL].reshape(n, t, CONV_TPOOL, N_MELS).mean(axis=2)
+
+    img = np.concatenate([tpool(W), np.zeros((n, 2, N_MELS), np.float32), tpool(E)], axis=1)
+    peak = W.max(axis=(1, 2))
+    return np.concatenate([img.reshape(n, -1) / 10.0, dur[:, None], peak[:, None] / 10.0],
+                          axis=1).astype(np.float32)
 
 
 # ----------------------------------------------------------------------------- classifier
@@ -254,7 +302,10 @@ class KeywordClassifier:
 
     hidden: hidden layer sizes; alpha: L2 penalty; seed: first weight initialisation;
     lifter: the front end its features come from (`floor_normalised(lifter=)`, 0 = none) —
-    saved with the weights so that detection computes the same features."""
+    saved with the weights so that detection computes the same features.
+    threshold: the keyword probability `detect_words` asks for by default."""
+
+    threshold = 0.7
 
     def __init__(self, hidden: tuple[int, ...] = (64,), alpha: float = 1e-3, seed: int = 0,
                  max_iter: int = 300, n_models: int = 3, lifter: int = 0) -> None:
@@ -345,14 +396,170 @@ class KeywordClassifier:
         return m
 
 
+def _conv2d(x: np.ndarray, W: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """'Same' 2-D convolution (cross-correlation, as torch.nn.Conv2d with padding k//2) of
+    x (n, C, H, W) with W (O, C, kh, kw) + b (O,): im2col through a strided view, then one
+    matrix product."""
+    n, C, H, Wd = x.shape
+    O, _, kh, kw = W.shape
+    xp = np.pad(x, ((0, 0), (0, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)))
+    cols = np.lib.stride_tricks.sliding_window_view(xp, (kh, kw), axis=(2, 3))
+    cols = cols.transpose(0, 2, 3, 1, 4, 5).reshape(n * H * Wd, C * kh * kw)
+    y = cols @ W.reshape(O, -1).T + b
+    return y.reshape(n, H, Wd, O).transpose(0, 3, 1, 2)
+
+
+def _maxpool(x: np.ndarray, ph: int, pw: int) -> np.ndarray:
+    """Max pooling with stride = size, remainder dropped (torch.nn.MaxPool2d's floor)."""
+    n, C, H, W = x.shape
+    h, w = H // ph, W // pw
+    return x[:, :, : h * ph, : w * pw].reshape(n, C, h, ph, w, pw).max(axis=(3, 5))
+
+
+class ConvKeywordClassifier:
+    """Segment -> word (or "other") with a small convolutional network on the segment's
+    log-mel image (`segment_windows`): 3x3 convolutions (batch norm folded in) + ReLU + max
+    pooling, then dense layers on the flattened maps and the segment's duration and peak.
+    Why: a filter that fires on a formant pattern or on the final burst fires on it a band or
+    a few frames away too, so voices whose formants sit higher or lower (other talkers)
+    and words said a little faster look alike — the pooled-feature MLP learned each training
+    voice's positions instead.
+
+    Trained offline with PyTorch (`data/speech/train_conv.py`, which plays the role of
+    `fit` and exports the weights here); inference is numpy only. scikit-learn style:
+    `predict_proba(X)`, `predict(X)`, learned attributes end in `_`. An ensemble of
+    `len(nets_)` networks whose probabilities are averaged. Saved as arrays in an npz
+    (`kind` = "conv", no pickle)."""
+
+    features = "windows"
+
+    def __init__(self, input_shape: tuple[int, int] = (CONV_T, N_MELS), n_extra: int = 2,
+                 threshold: float = 0.5) -> None:
+        self.input_shape = tuple(int(v) for v in input_shape)
+        self.n_extra = int(n_extra)
+        self.threshold = float(threshold)
+
+    @classmethod
+    def from_arrays(cls, classes, nets: list[dict], input_shape=(CONV_T, N_MELS),
+                    n_extra: int = 2, threshold: float = 0.5) -> "ConvKeywordClassifier":
+        """nets: per network {"conv": [(W (O,C,kh,kw), b (O,), (ph, pw)), ...],
+        "dense": [(W (in, out), b (out,)), ...]} (ReLU between all layers but the last).
+        threshold: the keyword probability `detect_words` asks for by default (trained
+        with label smoothing, the network is less sure than the MLP; chosen on held-out
+        voices, `benchmarks/bench_speech.py`)."""
+        m = cls(input_shape, n_extra, threshold)
+        m.classes_ = np.asarray(classes, dtype=str)
+        m.nets_ = [{"conv": [(np.asarray(W, np.float32), np.asarray(b, np.float32),
+                              (int(p[0]), int(p[1]))) for W, b, p in net["conv"]],
+                    "dense": [(np.asarray(W, np.float32), np.asarray(b, np.float32))
+                              for W, b in net["dense"]]} for net in nets]
+        return m
+
+    def _logits(self, net: dict, X: np.ndarray) -> np.ndarray:
+        T, F = self.input_shape
+        n = X.shape[0]
+        h = X[:, : T * F].reshape(n, 1, T, F)
+        for W, b, (ph, pw) in net["conv"]:
+            h = _maxpool(np.maximum(_conv2d(h, W, b), 0.0), ph, pw)
+        h = np.concatenate([h.reshape(n, -1), X[:, T * F: T * F + self.n_extra]], axis=1)
+        for k, (W, b) in enumerate(net["dense"]):
+            h = h @ W + b
+            if k < len(net["dense"]) - 1:
+                h = np.maximum(h, 0.0)
+        return h
+
+    def predict_proba(self, X: np.ndarray, chunk: int = 256) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float32)
+        T, F = self.input_shape
+        if X.ndim != 2 or X.shape[1] != T * F + self.n_extra:
+            raise ConfigError(f"conv keyword model expects {T * F + self.n_extra} features "
+                              f"(segment_windows), got shape {X.shape}")
+        out = np.zeros((len(X), len(self.classes_)), np.float64)
+        for c0 in range(0, len(X), chunk):
+            for net in self.nets_:
+                h = self._logits(net, X[c0:c0 + chunk])
+                e = np.exp(h - h.max(axis=1, keepdims=True))
+                out[c0:c0 + chunk] += e / e.sum(axis=1, keepdims=True)
+        return out / max(1, len(self.nets_))
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+    def save(self, path: str | Path) -> None:
+        from demograsp.io import atomic_path
+
+        arrays: dict = {"kind": "conv", "classes": self.classes_,
+                        "input_shape": np.asarray(self.input_shape), "n_extra": self.n_extra,
+                        "n_models": len(self.nets_), "threshold": self.threshold}
+        for m, net in enumerate(self.nets_):
+            for k, (W, b, p) in enumerate(net["conv"]):
+                arrays[f"C{m}_{k}_W"], arrays[f"C{m}_{k}_b"] = W, b
+                arrays[f"C{m}_{k}_pool"] = np.asarray(p)
+            for k, (W, b) in enumerate(net["dense"]):
+                # float16 halves the file (the dense weights are most of it); the
+                # probabilities move by < 0.01
+                arrays[f"D{m}_{k}_W"], arrays[f"D{m}_{k}_b"] = W.astype(np.float16), b
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **arrays)
+            tmp.chmod(0o644)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ConvKeywordClassifier":
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError("keyword model not found", path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "kind" not in z.files or str(z["kind"]) != "conv":
+                    raise ValueError("not a conv model (no kind='conv')")
+                nets = []
+                for m in range(int(z["n_models"])):
+                    nc = len([k for k in z.files if k.startswith(f"C{m}_") and
+                              k.endswith("_W")])
+                    nd = len([k for k in z.files if k.startswith(f"D{m}_") and
+                              k.endswith("_W")])
+                    nets.append({"conv": [(z[f"C{m}_{k}_W"], z[f"C{m}_{k}_b"],
+                                           tuple(z[f"C{m}_{k}_pool"])) for k in range(nc)],
+                                 "dense": [(z[f"D{m}_{k}_W"], z[f"D{m}_{k}_b"])
+                                           for k in range(nd)]})
+                return cls.from_arrays(z["classes"], nets,
+                                       tuple(int(v) for v in z["input_shape"]),
+                                       int(z["n_extra"]),
+                                       float(z["threshold"]) if "threshold" in z.files
+                                       else 0.5)
+        except (KeyError, ValueError, OSError) as exc:
+            raise ConfigError(f"not a keyword model ({exc})", path) from None
+
+
+def load_keyword_model(path: str | Path) -> "KeywordClassifier | ConvKeywordClassifier":
+    """A keyword model of either kind, as the npz says (`kind` "conv", else the MLP)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("keyword model not found", path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            kind = str(z["kind"]) if "kind" in z.files else "mlp"
+    except (ValueError, OSError) as exc:
+        raise ConfigError(f"not a keyword model ({exc})", path) from None
+    return ConvKeywordClassifier.load(path) if kind == "conv" else KeywordClassifier.load(path)
+
+
+def model_features(model, D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarray:
+    """The feature matrix a keyword model of either kind takes."""
+    if getattr(model, "features", "pooled") == "windows":
+        return segment_windows(D, segments)
+    return segment_features(D, segments)
+
+
 def default_model_path() -> Path:
     return Path(str(resources.files("demograsp") / "data" / "speech" / "keyword_model.npz"))
 
 
 @functools.lru_cache(maxsize=1)
-def default_model() -> KeywordClassifier:
-    """The shipped classifier (`data/speech/make_model.py`)."""
-    return KeywordClassifier.load(default_model_path())
+def default_model() -> "KeywordClassifier | ConvKeywordClassifier":
+    """The shipped classifier (`data/speech/make_model.py`), of the kind its npz says."""
+    return load_keyword_model(default_model_path())
 
 
 def _word_bounds(x: np.ndarray, rel_db: float = -30.0, max_gap_s: float = 0.08
@@ -466,7 +673,8 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
                       seed: int = 0, track_s: float = 12.0, clips=None,
                       rate_jitter: float = 0.12, word_classes: bool = True,
                       vtlp: float = 0.0, focus_voices=None, focus_share: float = 0.0,
-                      lifter: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                      lifter: int = 0, features: str = "pooled"
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Segments and labels from synthetic tracks (the same segmentation as at run time).
 
     Each track holds keywords and other words of the given voices (from `clips`, default the
@@ -481,7 +689,12 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     frequency axis warped by up to ±vtlp (`log_mel(warp=)`, another talker's vocal tract).
     focus_voices, focus_share: that share of the tracks speaks with those voices only (the
     shipped model keeps the studio's voices sharp while hearing 84 others). lifter: the
-    features' cepstral lifter (`floor_normalised`; segmentation never uses it)."""
+    features' cepstral lifter (`floor_normalised`; segmentation never uses it). features:
+    "pooled" (`segment_features`, the MLP's) or "windows" (`segment_windows`, the conv
+    net's)."""
+    if features not in ("pooled", "windows"):
+        raise ConfigError(f"unknown features {features!r} (pooled, windows)")
+    featurize = segment_windows if features == "windows" else segment_features
     from demograsp.synth.audio import bundled_clips, compose_speech_track
 
     library = bundled_clips() if clips is None else dict(clips)
@@ -542,7 +755,7 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
                 b = int(round(e["offset_s"] * SR / HOP)) + int(rng.integers(-5, 6))
                 extra.append((max(a, 0), max(b, a + 5)))
                 labels.append(e["word"])
-        X.append(segment_features(D, segs + extra))
+        X.append(featurize(D, segs + extra))
         y.extend(labels)
     return np.concatenate(X), np.asarray(y)
 
@@ -762,15 +975,16 @@ def adapt_to_talker(D: np.ndarray, segments: list[tuple[int, int]], P: np.ndarra
 # ----------------------------------------------------------------------------- public API
 
 def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
-                 method: str = "classifier", model: KeywordClassifier | None = None,
-                 threshold: float = 0.7, min_gap_s: float = 0.6,
+                 method: str = "classifier",
+                 model: "KeywordClassifier | ConvKeywordClassifier | None" = None,
+                 threshold: float | None = None, min_gap_s: float = 0.6,
                  warps: tuple[float, ...] = (1.0,), adapt: bool | dict = False
                  ) -> list[Word]:
     """Find the keywords in `audio` (any rate), in time order.
 
     method "classifier" uses `model` (default: the shipped one; it must know every word), and
     reports a segment as a keyword when that class's probability is >= threshold (score = that
-    probability). warps: the classifier's probabilities are averaged over features computed
+    probability; None: the model's own `threshold`, 0.7 for the MLP). warps: the classifier's probabilities are averaged over features computed
     with these frequency-axis warps (`log_mel(warp=)`): a talker whose formants sit higher or
     lower is also heard as if normalised to the voices trained on. method "sphinx" decodes
     each segment with pocketsphinx and a grammar. adapt: a second pass on the recording's
@@ -793,10 +1007,12 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
                           f"or use method='sphinx'")
     if not segs:
         return []
+    if threshold is None:
+        threshold = float(getattr(model, "threshold", 0.7))
     lifter = getattr(model, "lifter", 0)
-    P = np.mean([model.predict_proba(segment_features(
-        D if (w == 1.0 and not lifter) else floor_normalised(x, warp=w, lifter=lifter), segs))
-        for w in warps], axis=0)
+    P = np.mean([model.predict_proba(model_features(
+        model, D if (w == 1.0 and not lifter) else floor_normalised(x, warp=w, lifter=lifter),
+        segs)) for w in warps], axis=0)
     if adapt:
         P = adapt_to_talker(D, segs, P, model.classes_, words, threshold=threshold,
                             **(adapt if isinstance(adapt, dict) else {}))
@@ -863,8 +1079,9 @@ def pair_intervals(words: list[Word], min_s: float = 0.5, max_s: float = 60.0,
 
 
 def segment_file(path: str | Path, *, words=("start", "stop"), min_s: float = 0.5,
-                 max_s: float = 60.0, method: str = "classifier", threshold: float = 0.7,
-                 model: KeywordClassifier | str | Path | None = None
+                 max_s: float = 60.0, method: str = "classifier",
+                 threshold: float | None = None,
+                 model: "KeywordClassifier | ConvKeywordClassifier | str | Path | None" = None
                  ) -> tuple[list[Interval], list[str]]:
     """Demonstration intervals of a WAV file (any rate, mono or stereo); model: a
     KeywordClassifier or its .npz (default: the shipped one)."""
@@ -874,6 +1091,6 @@ def segment_file(path: str | Path, *, words=("start", "stop"), min_s: float = 0.
     if x.size == 0:
         return [], [f"{path}: audio is empty"]
     if isinstance(model, (str, Path)):
-        model = KeywordClassifier.load(model)
+        model = load_keyword_model(model)
     found = detect_words(x, sr, words, method=method, threshold=threshold, model=model)
     return pair_intervals(found, min_s, max_s, start_word=words[0], stop_word=words[1])

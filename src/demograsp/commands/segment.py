@@ -25,8 +25,9 @@ def register(subparsers) -> None:
                    "demograsp.speech.train_keyword_model (default: the bundled one)")
     p.add_argument("--min-s", type=float, default=0.5, help="shortest demonstration (s)")
     p.add_argument("--max-s", type=float, default=60.0, help="longest demonstration (s)")
-    p.add_argument("--threshold", type=float, default=0.7,
-                   help="minimum keyword probability (classifier method)")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="minimum keyword probability (classifier method; default: the "
+                        "model's own, 0.7 for an MLP model)")
     p.add_argument("--words-out", metavar="CSV", help="also write every detected word "
                    "(word,onset_s,offset_s,score)")
     p.set_defaults(func=run)
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     words = tuple(w.strip().lower() for w in args.words.split(",") if w.strip())
     if len(words) != 2:
         raise ConfigError(f"--words needs exactly two words (start,stop), got {args.words!r}")
-    model = speech.KeywordClassifier.load(args.model) if args.model else None
+    model = speech.load_keyword_model(args.model) if args.model else None
     x, sr = read_wav(args.audio)
     found = speech.detect_words(x, sr, words, method=args.method, model=model,
                                 threshold=args.threshold) if x.size else []

@@ -1,18 +1,24 @@
 """Train the shipped keyword model `keyword_model.npz` (development time; deterministic).
 
-Why: `demograsp.speech` classifies voice-activity segments as "start", "stop" or another word
-with a small MLP. The shipped weights are trained on synthetic studio tracks built from every
-bundled voice (`clips/`), the 84 training-only voices (`train_clips.npz`) and the real Speech
-Commands recordings in `tests/data/speech_commands` (CC BY 4.0, Warden 2018; see README.md
-here) — so the model has heard many talkers and real people say "stop". Augmentation: speaking
-rate ±20 %, vocal-tract-length warp ±15 % (both measured to help held-out voices).
-`--lifter 16` (features without the talker's pitch harmonics) with the festival voices and
-1200 tracks scored held-out F1 0.90 / 0.80 / 0.68 at 20 / 10 / 5 dB (shipped recipe 0.86 /
-0.78 / 0.68) but heard one studio "stop" of the bottle demo as "stock" (9/10 demos), so the
-shipped model keeps the recipe below. Held-out scores (voices and speakers never trained on) come from
-`benchmarks/bench_speech.py`, which retrains per fold.
+Why: `demograsp.speech` classifies voice-activity segments as "start", "stop" or another word.
+The shipped weights are trained on synthetic studio tracks built from every bundled voice
+(`clips/`), the 84 training-only voices (`train_clips.npz`) and the real Speech Commands
+recordings in `tests/data/speech_commands` (CC BY 4.0, Warden 2018; see README.md here) — so
+the model has heard many talkers and real people say "stop". Augmentation: speaking rate
+±20 %, vocal-tract-length warp ±15 % (both measured to help held-out voices).
 
-    python src/demograsp/data/speech/make_model.py [--tracks 1000] [--hidden 128]
+The shipped model is the convolutional kind (`--conv`, `speech.ConvKeywordClassifier`): 1000
+tracks, features `segment_windows`, three networks (the default `--conv-params
+'{"n_models": 3}'`) trained by `train_conv.py` in the PyTorch environment (torch 2.13.0 CPU
+build, one thread; ~15 min here), threshold 0.5. Held out (`benchmarks/bench_speech.py`,
+which retrains per fold: 4 folds, fold models of 600 tracks, the same tracks for both):
+conv ensemble F1 0.89 / 0.87 / 0.83 at 20 / 10 / 5 dB, the MLP recipe 0.87 / 0.78 / 0.72.
+The MLP (without `--conv`): `--lifter 16` (features without the talker's pitch harmonics)
+with the festival voices and 1200 tracks scored held-out F1 0.90 / 0.80 / 0.68 (MLP recipe
+then 0.86 / 0.78 / 0.68) but heard one studio "stop" of the bottle demo as "stock".
+
+    python src/demograsp/data/speech/make_model.py --conv          # the shipped model
+    python src/demograsp/data/speech/make_model.py [--tracks 1000] [--hidden 128]   # the MLP
 """
 
 from __future__ import annotations
@@ -43,12 +49,37 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--real", default=str(ROOT / "tests" / "data" / "speech_commands"))
     ap.add_argument("--out", default=str(HERE / "keyword_model.npz"))
+    ap.add_argument("--conv", action="store_true",
+                    help="train the convolutional network (speech.ConvKeywordClassifier) "
+                         "through the PyTorch environment (train_conv.py) instead of the MLP")
+    ap.add_argument("--conv-params", default='{"n_models": 3}',
+                    help="JSON of train_conv.fit options over its DEFAULTS (default "
+                         "%(default)s: the shipped model)")
+    ap.add_argument("--torch-python", default=None,
+                    help="python of the PyTorch environment (default .venv-torch/bin/python)")
     args = ap.parse_args(argv)
     clips = {**bundled_clips(), **S.training_clips()}
     if Path(args.real).is_dir():
         clips.update(S.load_word_clips(args.real, prefix="sc-"))
     focus = [v for v, _ in clips if not v.startswith(("xe-", "xf-", "xv-"))]
     t0 = time.perf_counter()
+    if args.conv:
+        import importlib.util
+        import json
+
+        spec = importlib.util.spec_from_file_location("train_conv", HERE / "train_conv.py")
+        TC = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(TC)
+        X, y = S.make_training_set(args.tracks, voices=None, clips=clips, seed=args.seed,
+                                   vtlp=args.vtlp, rate_jitter=args.rate_jitter,
+                                   focus_voices=focus, focus_share=args.focus_share,
+                                   features="windows")
+        TC.train_subprocess(X, y, args.out, python=args.torch_python,
+                            **{"seed": args.seed, **json.loads(args.conv_params)})
+        print(f"conv model: trained on {len({v for v, _ in clips})} voices, {args.tracks} "
+              f"tracks ({len(X)} segments) in {time.perf_counter() - t0:.0f} s -> {args.out}",
+              file=sys.stderr)
+        return 0
     S.train_keyword_model(args.out, voices=None, clips=clips, n_tracks=args.tracks,
                           seed=args.seed, hidden=(args.hidden,), vtlp=args.vtlp,
                           rate_jitter=args.rate_jitter, focus_voices=focus,

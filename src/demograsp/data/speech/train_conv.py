@@ -1,0 +1,221 @@
+"""Train a `demograsp.speech.ConvKeywordClassifier` with PyTorch (development time only).
+
+Why a separate script: users run the keyword network with numpy alone (the weights are an
+npz of arrays); PyTorch is needed only to learn them. It lives in its own virtual
+environment (`/work/main/.venv-torch`: `python3.11 -m venv .venv-torch && .venv-torch/bin/pip
+install torch==2.13.0 numpy scipy scikit-learn && .venv-torch/bin/pip install --no-deps -e .`,
+the CPU build), and the main environment calls it as a subprocess (`train_subprocess`, used
+by `make_model.py --conv` and `benchmarks/bench_speech.py --methods conv`).
+
+This module is the estimator's `fit`: `fit(X, y) -> ConvKeywordClassifier`, X the rows of
+`speech.segment_windows` (as `speech.make_training_set(features="windows")` makes them).
+Training: AdamW with a one-cycle learning rate, label smoothing, and on every batch a
+random shift of the mel axis by up to `shift` bands (another vocal-tract length), up to two
+frequency masks and one short time mask inside the first second (SpecAugment; never on the
+end window, where erasing the final t would turn "start" into "star"). Batch norm is
+folded into the convolutions at export. One thread (`torch.set_num_threads(1)`): the
+development machine's two cores are shared.
+
+    .venv-torch/bin/python src/demograsp/data/speech/train_conv.py --data XY.npz --out M.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[3]
+TORCH_PYTHON = ROOT / ".venv-torch" / "bin" / "python"
+
+DEFAULTS = {"channels": (8, 16, 32), "hidden": 64, "epochs": 30, "batch": 128, "lr": 3e-3,
+            "weight_decay": 1e-3, "dropout": 0.3, "label_smoothing": 0.1, "shift": 2,
+            "freq_mask": 5, "time_mask": 4, "n_models": 1, "seed": 0, "threshold": 0.5}
+
+
+def _net(n_classes: int, channels, hidden: int, input_shape, n_extra: int, dropout: float):
+    import torch.nn as nn
+
+    T, F = input_shape
+    layers, c_in = [], 1
+    for c in channels:
+        layers += [nn.Conv2d(c_in, c, 3, padding=1), nn.BatchNorm2d(c), nn.ReLU(),
+                   nn.MaxPool2d(2)]
+        c_in = c
+        T, F = T // 2, F // 2
+    flat = c_in * T * F
+
+    class Net(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.conv = nn.Sequential(*layers)
+            self.drop = nn.Dropout(dropout)
+            self.fc1 = nn.Linear(flat + n_extra, hidden)
+            self.fc2 = nn.Linear(hidden, n_classes)
+
+        def forward(self, img, extra):
+            import torch
+
+            h = self.conv(img).flatten(1)
+            h = torch.relu(self.fc1(self.drop(torch.cat([h, extra], dim=1))))
+            return self.fc2(self.drop(h))
+
+    return Net()
+
+
+def _export(net) -> dict:
+    """The network's arrays in ConvKeywordClassifier's layout, batch norm folded in."""
+    import torch.nn as nn
+
+    convs, mods = [], list(net.conv)
+    for k, m in enumerate(mods):
+        if isinstance(m, nn.Conv2d):
+            bn = mods[k + 1]
+            g = (bn.weight / (bn.running_var + bn.eps).sqrt()).detach().numpy()
+            W = m.weight.detach().numpy() * g[:, None, None, None]
+            b = (m.bias.detach().numpy() - bn.running_mean.numpy()) * g + bn.bias.detach().numpy()
+            convs.append((W, b, (2, 2)))
+    dense = [(fc.weight.detach().numpy().T, fc.bias.detach().numpy())
+             for fc in (net.fc1, net.fc2)]
+    return {"conv": convs, "dense": dense}
+
+
+def _augment(img, rng: np.random.Generator, shift: int, freq_mask: int, time_mask: int,
+             first_cols: int):
+    """Random band shift (edges repeated), frequency masks and a time mask in the first
+    `first_cols` columns, per example, in place on a torch tensor (n, 1, T, F)."""
+    import torch
+
+    n, _, T, F = img.shape
+    if shift:
+        s = rng.integers(-shift, shift + 1, n)
+        idx = np.clip(np.arange(F)[None, :] - s[:, None], 0, F - 1)      # (n, F)
+        img = torch.gather(img, 3, torch.as_tensor(idx)[:, None, None, :].expand(n, 1, T, F))
+    mask = np.ones((n, 1, T, F), np.float32)
+    for _ in range(2):
+        if freq_mask:
+            w = rng.integers(0, freq_mask + 1, n)
+            f0 = rng.integers(0, F, n)
+            band = (np.arange(F)[None, :] >= f0[:, None]) & \
+                (np.arange(F)[None, :] < (f0 + w)[:, None])
+            mask[:, 0] *= ~band[:, None, :]
+    if time_mask:
+        w = rng.integers(0, time_mask + 1, n)
+        t0 = rng.integers(0, max(1, first_cols - time_mask), n)
+        cols = (np.arange(T)[None, :] >= t0[:, None]) & (np.arange(T)[None, :] < (t0 + w)[:, None])
+        mask[:, 0] *= ~cols[:, :, None]
+    return img * torch.as_tensor(mask)
+
+
+def fit(X: np.ndarray, y, *, input_shape=None, n_extra: int = 2, log=None, **params):
+    """Train the ensemble on X (rows of `segment_windows`) and labels y; returns a
+    `demograsp.speech.ConvKeywordClassifier` (numpy)."""
+    import torch
+    import torch.nn.functional as Fn
+
+    from demograsp import speech as S
+
+    p = {**DEFAULTS, **{k: v for k, v in params.items() if v is not None}}
+    torch.set_num_threads(1)
+    T, F = input_shape or (S.CONV_T, S.N_MELS)
+    first_cols = (S.FEAT_PRE + S.FEAT_LEN) // S.CONV_TPOOL
+    X = np.asarray(X, np.float32)
+    classes, yi = np.unique(np.asarray(y).astype(str), return_inverse=True)
+    img = torch.as_tensor(X[:, : T * F].reshape(-1, 1, T, F))
+    extra = torch.as_tensor(X[:, T * F:T * F + n_extra])
+    target = torch.as_tensor(yi, dtype=torch.long)
+    nets = []
+    for m in range(int(p["n_models"])):
+        seed = int(p["seed"]) + m
+        torch.manual_seed(seed)
+        rng = np.random.default_rng(seed)
+        net = _net(len(classes), tuple(p["channels"]), int(p["hidden"]), (T, F), n_extra,
+                   float(p["dropout"]))
+        opt = torch.optim.AdamW(net.parameters(), lr=float(p["lr"]),
+                                weight_decay=float(p["weight_decay"]))
+        steps = int(np.ceil(len(X) / int(p["batch"])))
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=float(p["lr"]),
+                                                    total_steps=steps * int(p["epochs"]))
+        t0 = time.perf_counter()
+        for ep in range(int(p["epochs"])):
+            net.train()
+            order = torch.as_tensor(rng.permutation(len(X)))
+            total = 0.0
+            for k in range(steps):
+                b = order[k * int(p["batch"]):(k + 1) * int(p["batch"])]
+                xb = _augment(img[b], rng, int(p["shift"]), int(p["freq_mask"]),
+                              int(p["time_mask"]), first_cols)
+                loss = Fn.cross_entropy(net(xb, extra[b]), target[b],
+                                        label_smoothing=float(p["label_smoothing"]))
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                sched.step()
+                total += float(loss.detach()) * len(b)
+            if log is not None:
+                log(f"net {m + 1} epoch {ep + 1}/{p['epochs']}: loss {total / len(X):.4f} "
+                    f"({time.perf_counter() - t0:.0f} s)")
+        net.eval()
+        nets.append(_export(net))
+        # the numpy inference must give what the torch network gives
+        k = min(64, len(X))
+        with torch.no_grad():
+            ref = torch.softmax(net(img[:k], extra[:k]), dim=1).numpy()
+        got = S.ConvKeywordClassifier.from_arrays(classes, nets[-1:], (T, F),
+                                                  n_extra).predict_proba(X[:k])
+        if not np.allclose(got, ref, atol=1e-4):
+            raise RuntimeError(f"numpy inference differs from torch by "
+                               f"{np.abs(got - ref).max():.2g}")
+    return S.ConvKeywordClassifier.from_arrays(classes, nets, (T, F), n_extra,
+                                               threshold=float(p["threshold"]))
+
+
+def train_subprocess(X: np.ndarray, y, out: str | Path, *, python: str | Path | None = None,
+                     log: bool = True, **params) -> Path:
+    """Run `fit` in the PyTorch environment (`python`, default .venv-torch) on X, y and
+    save the model to `out`; called from the main environment, which has no torch."""
+    py = Path(python) if python else TORCH_PYTHON
+    if not py.is_file():
+        from demograsp.errors import ConfigError
+
+        raise ConfigError("no PyTorch environment to train the conv keyword model "
+                          "(see data/speech/train_conv.py)", py)
+    with tempfile.TemporaryDirectory(prefix="kwconv-") as tmp:
+        data = Path(tmp) / "xy.npz"
+        np.savez(data, X=np.asarray(X, np.float32), y=np.asarray(y).astype(str))
+        cmd = [str(py), str(Path(__file__).resolve()), "--data", str(data), "--out", str(out),
+               "--params", json.dumps({k: (list(v) if isinstance(v, tuple) else v)
+                                       for k, v in params.items()})]
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        subprocess.run(cmd, check=True, env=env,
+                       stdout=None if log else subprocess.DEVNULL)
+    return Path(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="npz with X (segment_windows rows) and y")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--params", default="{}", help="JSON of fit options (see DEFAULTS)")
+    args = ap.parse_args(argv)
+    with np.load(args.data, allow_pickle=False) as z:
+        X, y = z["X"], z["y"]
+    params = json.loads(args.params)
+    t0 = time.perf_counter()
+    model = fit(X, y, log=lambda s: print(s, file=sys.stderr, flush=True), **params)
+    model.save(args.out)
+    print(f"conv keyword model: {len(X)} segments, {len(model.classes_)} classes, "
+          f"{time.perf_counter() - t0:.0f} s -> {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
