@@ -13,6 +13,15 @@ tracks, features `segment_windows`, three networks (the default `--conv-params
 build, one thread; ~15 min here), threshold 0.5. Held out (`benchmarks/bench_speech.py`,
 which retrains per fold: 4 folds, fold models of 600 tracks, the same tracks for both):
 conv ensemble F1 0.89 / 0.87 / 0.83 at 20 / 10 / 5 dB, the MLP recipe 0.87 / 0.78 / 0.72.
+Measured on the same folds and tracks (seed 0), not shipped: a wider single net (channels
+16/32/64, hidden 128; `--conv-params '{"channels": [16, 32, 64], "hidden": 128}'`, ~2.4x the
+training time) 0.90 / 0.90 / 0.85; one net of 1000 tracks per fold 0.88 / 0.87 / 0.85 (one
+net of 600: 0.90 / 0.86 / 0.81, other seeds 0.88 / 0.87 / 0.77 and 0.92 / 0.88 / 0.76).
+Averaged into ensembles the gains shrink (the shipped 3 nets + the wide one 0.89 / 0.88 / 0.83;
++ the 1000-track one 0.89 / 0.87 / 0.84; wide + 1000-track 0.88 / 0.88 / 0.85), so the wide
+net's +0.026 / +0.019 over the ensemble is within one net's seed spread (±0.02); the shipped
+recipe stays. Remaining errors are the same voices: flite-slt "star"/"stark" -> "start",
+flite-kal16's "start" missed, real "stop"s missed.
 The MLP (without `--conv`): `--lifter 16` (features without the talker's pitch harmonics)
 with the festival voices and 1200 tracks scored held-out F1 0.90 / 0.80 / 0.68 (MLP recipe
 then 0.86 / 0.78 / 0.68) but heard one studio "stop" of the bottle demo as "stock".
