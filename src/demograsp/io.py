@@ -54,6 +54,13 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
+def write_npz(path: str | Path, arrays: dict) -> None:
+    """Arrays to a compressed .npz, atomically (models are read back with allow_pickle=False)."""
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+
+
 def write_json(path: str | Path, obj) -> None:
     write_text_atomic(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
 

@@ -360,7 +360,7 @@ class KeywordClassifier:
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
     def save(self, path: str | Path) -> None:
-        from demograsp.io import atomic_path
+        from demograsp.io import write_npz
 
         arrays = {"classes": self.classes_, "mean": self.mean_.astype(np.float32),
                   "scale": self.scale_.astype(np.float32),
@@ -370,10 +370,7 @@ class KeywordClassifier:
             for k, (W, b) in enumerate(zip(coefs, intercepts)):
                 # float16 halves the shipped file; the probabilities move by < 0.01
                 arrays[f"W{m}_{k}"], arrays[f"b{m}_{k}"] = W.astype(np.float16), b
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, **arrays)
-            tmp.chmod(0o644)
+        write_npz(path, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> "KeywordClassifier":
@@ -486,7 +483,7 @@ class ConvKeywordClassifier:
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
     def save(self, path: str | Path) -> None:
-        from demograsp.io import atomic_path
+        from demograsp.io import write_npz
 
         arrays: dict = {"kind": "conv", "classes": self.classes_,
                         "input_shape": np.asarray(self.input_shape), "n_extra": self.n_extra,
@@ -499,10 +496,7 @@ class ConvKeywordClassifier:
                 # float16 halves the file (the dense weights are most of it); the
                 # probabilities move by < 0.01
                 arrays[f"D{m}_{k}_W"], arrays[f"D{m}_{k}_b"] = W.astype(np.float16), b
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, **arrays)
-            tmp.chmod(0o644)
+        write_npz(path, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> "ConvKeywordClassifier":

@@ -24,7 +24,7 @@ import numpy as np
 from sklearn.decomposition import PCA
 
 from demograsp.errors import ConfigError
-from demograsp.io import atomic_path
+from demograsp.io import write_npz
 
 MODEL_VERSION = 1
 INPUTS = ("weights", "pixels", "weights+pixels")
@@ -397,9 +397,7 @@ class EigenHands:
             arrays.update(coef=self.coef_, intercept=self.intercept_)
         for k, v in meta.items():
             arrays[f"meta_{k}"] = np.asarray(v)
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
+        write_npz(path, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> "EigenHands":
