@@ -582,3 +582,82 @@ def test_curl_hints_reach_the_tracker_and_bad_ones_are_refused(tmp_path):
     assert kw["hand_curl_up"] == -2.5 and kw["hand_curl_extent"] == 0.04
     with pytest.raises(RecordingError, match="palm_offset_curl_up"):
         tracking_hints({"tracking": {"palm_offset_curl_up": [1, 2]}}, tmp_path / "r.json")
+
+
+def _random_robot_T_left(rng: np.random.Generator) -> np.ndarray:
+    yaw = rng.uniform(-np.pi, np.pi)
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    return make_transform(Rz @ np.array([[0, 0, 1.0], [-1.0, 0, 0], [0, -1.0, 0]]),
+                          rng.normal(0, 0.3, 3))
+
+
+def test_cloud_descriptors_describe_a_known_cloud_in_the_robot_frame():
+    """Fresh random Gaussian clouds with a known covariance, seen from a random camera pose:
+    the sigmas are the covariance's, the axes are the principal frame turned into the robot
+    frame, the height quantiles and the median those of the points' robot-frame heights."""
+    from demograsp.tracking.stereo import cloud_descriptors, principal_frame
+    rng = np.random.default_rng()
+    T = _random_robot_T_left(rng)
+    for _ in range(5):
+        s = np.sort(rng.uniform(0.006, 0.05, 3))[::-1]
+        cov = _random_cloud_cov(rng, s)
+        p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.8, 1.2)])
+        pts = rng.multivariate_normal(p, cov, size=4000)
+        x = cloud_descriptors(pts, p, cov, T, ["sigmas", "axes", "height_quantiles", "median",
+                                               "curl"], radius=1.0)
+        assert x.shape == (3 + 9 + 2 + 3 + 1,)
+        np.testing.assert_allclose(x[:3], np.sort(s), rtol=1e-9)
+        R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=1.5)
+        axes_robot = x[3:12].reshape(3, 3).T          # columns: x, y, z axes, robot frame
+        np.testing.assert_allclose(axes_robot, T[:3, :3] @ R, atol=1e-12)
+        rel = (pts - p) @ T[:3, :3].T
+        np.testing.assert_allclose(x[12:14], np.percentile(rel[:, 2], [5, 95]), atol=1e-12)
+        np.testing.assert_allclose(x[14:17], np.median(rel, axis=0), atol=1e-12)
+        sd_z = np.sqrt((T[:3, :3] @ cov @ T[:3, :3].T)[2, 2])      # a Gaussian's 5-95 % spread
+        assert x[13] - x[12] == pytest.approx(2 * 1.6449 * sd_z, rel=0.1)
+        assert x[17] == pytest.approx(max(0.0, 0.045 - s[0]), abs=1e-12)
+    with pytest.raises(ValueError, match="unknown cloud descriptor"):
+        cloud_descriptors(pts, p, cov, T, ["volume"])
+
+
+def test_linear_offset_adds_its_robot_frame_correction_where_the_axes_are_defined():
+    """`hand_offset_linear`: with zero weights the per-frame offset moves by the bias (robot
+    frame, turned into the left frame); with weights on the sigmas by W^T sigmas as well; a
+    round cloud (axes undefined) keeps the last offset, with no correction added again."""
+    rng = np.random.default_rng()
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    T = _random_robot_T_left(rng)
+    kw = dict(hand_offset=(-0.0376, 0.0011, 0.0123), hand_curl_up=-2.0)
+    bias = rng.normal(0, 0.01, 3)
+    W = rng.normal(0, 0.2, (3, 3))
+    plain = StereoHandTracker(cam, T, **kw)
+    lin = StereoHandTracker(cam, T, hand_offset_linear={
+        "features": ["sigmas"], "weights": W.tolist(), "bias": bias.tolist()}, **kw)
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.8, 1.2)])
+    for major in (0.03, 0.065):
+        s = np.array([major, 0.6 * major, 0.3 * major])
+        cov = _random_cloud_cov(rng, s)
+        a = plain._palm_offset(p, cov, tracking=False)
+        b = lin._palm_offset(p, cov, tracking=False, points=rng.multivariate_normal(p, cov, 500))
+        want = T[:3, :3].T @ (np.sort(s) @ W + bias)
+        np.testing.assert_allclose(b - a, want, atol=1e-12)
+    lin._off_last = b
+    round_cov = np.eye(3) * 0.03 ** 2
+    np.testing.assert_allclose(lin._palm_offset(p, round_cov, tracking=False), b, atol=1e-15)
+
+
+def test_linear_offset_hints_reach_the_tracker_and_bad_ones_are_refused(tmp_path):
+    from demograsp.errors import RecordingError
+    from demograsp.tracking.stereo import hint_tracker_kwargs, tracking_hints
+    model = {"features": ["sigmas", "curl"], "weights": np.arange(12.0).reshape(4, 3).tolist(),
+             "bias": [0.01, 0.0, -0.01]}
+    kw = hint_tracker_kwargs(tracking_hints({"tracking": {"palm_offset_linear": model}}))
+    feats, W, b = StereoHandTracker(StereoCamera.ideal((320, 240), 60.0, 0.1),
+                                    **kw).hand_offset_linear
+    assert feats == ["sigmas", "curl"] and W.shape == (4, 3) and b[2] == -0.01
+    bad = dict(model, weights=[[1.0, 2.0, 3.0]])
+    with pytest.raises(RecordingError, match="palm_offset_linear.weights"):
+        tracking_hints({"tracking": {"palm_offset_linear": bad}}, tmp_path / "r.json")
+    with pytest.raises(RecordingError, match="palm_offset_linear.features"):
+        tracking_hints({"tracking": {"palm_offset_linear": dict(model, features=["x"])}},
+                       tmp_path / "r.json")

@@ -302,7 +302,8 @@ def _demo_table(plan: StudioPlan, fps: float) -> dict[str, np.ndarray]:
 # `hand_point="visible"`, and (-0.027, -0.021, 0.056) for the NCC "match" pairing).
 HAND_PALM_OFFSET_SEGMENT = (-0.0376, 0.0011, 0.0123)
 HAND_PALM_OFFSET_SEGMENT_LEFT = (-0.0209, -0.0120, 0.0352)   # the constant one, the fallback
-HAND_PALM_OFFSET_LEFT = (-0.0015, -0.0006, 0.0030)
+# (with the linear correction below; (-0.0015, -0.0006, 0.0030) before it)
+HAND_PALM_OFFSET_LEFT = (0.0003, 0.0020, -0.0012)
 # A hand curled round an object (the bottle's cylindrical grasp) shows a short segment cloud
 # of finger backs whose centre sits above the palm centre: where the cloud's major-axis sigma
 # is below HAND_CURL_EXTENT (the shortest resting, open hand of the same three recordings,
@@ -310,6 +311,34 @@ HAND_PALM_OFFSET_LEFT = (-0.0015, -0.0006, 0.0030)
 # (a robust fit over their frames of both sizes, after HAND_PALM_OFFSET_SEGMENT).
 HAND_CURL_UP = -2.18
 HAND_CURL_EXTENT = 0.045
+# What the hand-built offset above still misses, learned: a linear correction (robot frame, m)
+# of the per-frame offset from the segment cloud's shape (`tracking.stereo.cloud_descriptors`:
+# its principal axes in the robot frame, 9; its three sigmas; the 5/95 % heights of its
+# points about its centre; their median about the centre, 3), added where the cloud's axes
+# are defined. Ridge (alpha 3 on standardised descriptors, robust reweighting) on the
+# truth-minus-offset-centre residuals of the same calibration recordings (11/12/13, both
+# sizes, 2147 frames); HAND_PALM_OFFSET_LEFT refitted after it.
+HAND_OFFSET_LINEAR_FEATURES = ("axes", "sigmas", "height_quantiles", "median")
+HAND_OFFSET_LINEAR_WEIGHTS = (
+    (0.00337812, -0.0015632, 1.34231e-05),
+    (-0.00165183, -0.000871462, -0.00240493),
+    (-0.00195681, -0.00134156, 0.000100483),
+    (-0.00152369, -0.00142658, -0.00168762),
+    (-0.00132782, 0.00312882, 0.00102487),
+    (-0.000934655, 0.000672382, 0.000385122),
+    (0.00317849, 3.71038e-06, 0.000407037),
+    (-0.000565598, 0.000923452, 0.000590393),
+    (0.000219375, -0.0033858, -0.00148604),
+    (0.0309701, -0.0421189, 0.0659748),
+    (0.017264, 0.103268, 0.0280992),
+    (-0.116558, 0.011558, 0.00121821),
+    (0.00446223, 0.0260461, -0.0137189),
+    (0.0481636, -0.00588826, -0.0108378),
+    (0.0768708, 0.0369235, -0.0458636),
+    (-0.303559, -0.247149, -0.117628),
+    (-0.366998, -0.387688, 0.1021026),
+)
+HAND_OFFSET_LINEAR_BIAS = (0.0136094, -0.00828607, -0.00582954)
 
 
 def studio_tracking_hints() -> dict:
@@ -322,7 +351,10 @@ def studio_tracking_hints() -> dict:
             "hand_point": "segment", "table_z_robot": scene.TABLE_TOP_Z,
             "palm_offset_hand": list(HAND_PALM_OFFSET_SEGMENT),
             "palm_offset_hand_ref_left": list(HAND_PALM_OFFSET_SEGMENT_LEFT),
-            "palm_offset_curl_up": HAND_CURL_UP, "hand_curl_extent_m": HAND_CURL_EXTENT}
+            "palm_offset_curl_up": HAND_CURL_UP, "hand_curl_extent_m": HAND_CURL_EXTENT,
+            "palm_offset_linear": {"features": list(HAND_OFFSET_LINEAR_FEATURES),
+                                   "weights": [list(r) for r in HAND_OFFSET_LINEAR_WEIGHTS],
+                                   "bias": list(HAND_OFFSET_LINEAR_BIAS)}}
 
 
 def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, seed: int = 0,

@@ -355,6 +355,84 @@ def curl_shortening(cov: np.ndarray, extent: float) -> float:
     return max(0.0, float(extent) - float(np.sqrt(max(float(ev[-1]), 0.0))))
 
 
+# `cloud_descriptors` groups and their sizes (`StereoHandTracker` `hand_offset_linear`)
+CLOUD_DESCRIPTORS = {"axes": 9, "sigmas": 3, "curl": 1, "height_quantiles": 2, "median": 3,
+                     "skew": 3}
+
+
+def cloud_descriptors(points: np.ndarray, p: np.ndarray, cov: np.ndarray,
+                      robot_T_left: np.ndarray, groups: list[str] | tuple[str, ...],
+                      axes: np.ndarray | None = None, curl_extent: float = 0.045,
+                      radius: float = SEGMENT_RADIUS) -> np.ndarray:
+    """A hand segment cloud's shape as a few numbers (robot frame, m), for a linear palm-offset
+    model (`StereoHandTracker` `hand_offset_linear`). `points` (N, 3) / `p` / `cov`: the
+    segment's points, centre and covariance (left camera frame, `segment_hand_point`); the
+    points within `radius` of `p` count. Groups, concatenated in the order given:
+    "axes" the principal frame's x, y, z axes (`principal_frame`, or `axes` when given) in the
+    robot frame (9); "sigmas" the square roots of `cov`'s eigenvalues, ascending (3); "curl"
+    `curl_shortening(cov, curl_extent)` (1); "height_quantiles" the 5 and 95 % robot-frame
+    heights of the points less the centre's (2; the 50 % one is the median's z); "median" the points' median less the centre
+    (3); "skew" each robot axis' standardised third moment, clipped to +-3 (3). NaN where a
+    group is not defined (axes of a round cloud, too few points).
+    Why: the segment centre -> palm offset depends on how the hand is seen (turned, curled,
+    partly hidden or with object points in the segment), which the cloud's shape shows."""
+    T = np.asarray(robot_T_left, float)
+    Tr = T[:3, :3]
+    p = np.asarray(p, float).reshape(3)
+    cov = np.asarray(cov, float).reshape(3, 3)
+    X = np.asarray(points, float).reshape(-1, 3)
+    near = X[np.sum((X - p) ** 2, axis=1) < radius * radius]
+    if len(near) < 5:
+        near = X
+    rel = (near - p) @ Tr.T                       # the points about the centre, robot frame
+    out: list[np.ndarray] = []
+    for g in groups:
+        if g == "axes":
+            R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=HAND_AXES_RATIO) \
+                if axes is None else np.asarray(axes, float)
+            out.append((Tr @ R).T.ravel())
+        elif g == "sigmas":
+            out.append(np.sqrt(np.maximum(np.linalg.eigvalsh(cov), 0.0)))
+        elif g == "curl":
+            out.append(np.array([curl_shortening(cov, curl_extent)]))
+        elif g in ("height_quantiles", "median", "skew"):
+            if len(rel) < 5:
+                out.append(np.full(3, np.nan))
+            elif g == "height_quantiles":
+                out.append(np.percentile(rel[:, 2], [5.0, 95.0]))
+            elif g == "median":
+                out.append(np.median(rel, axis=0))
+            else:
+                m2 = np.maximum(np.mean(rel ** 2, axis=0), 1e-12)
+                out.append(np.clip(np.mean(rel ** 3, axis=0) / m2 ** 1.5, -3.0, 3.0))
+        else:
+            raise ValueError(f"unknown cloud descriptor {g!r} (one of "
+                             f"{', '.join(CLOUD_DESCRIPTORS)})")
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def linear_offset_model(model: dict, source: str = "hand_offset_linear"
+                        ) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Check a linear palm-offset model {"features": [group, ...], "weights": (k, 3),
+    "bias": (3,)} (`cloud_descriptors` groups, k their total size; robot frame, m) and return
+    (features, weights, bias); ValueError naming `source` and the field otherwise."""
+    if not isinstance(model, dict):
+        raise ValueError(f"{source} must be an object with features, weights, bias")
+    feats = model.get("features")
+    if not isinstance(feats, (list, tuple)) or not all(f in CLOUD_DESCRIPTORS for f in feats):
+        raise ValueError(f"{source}.features must be a list of {', '.join(CLOUD_DESCRIPTORS)}")
+    k = sum(CLOUD_DESCRIPTORS[f] for f in feats)
+    try:
+        W = np.asarray(model.get("weights"), float).reshape(k, 3)
+        b = np.asarray(model.get("bias"), float).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}.weights must be {k} x 3 and {source}.bias 3 numbers "
+                         f"(for features {list(feats)})") from None
+    if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
+        raise ValueError(f"{source}.weights and bias must be finite")
+    return list(feats), W, b
+
+
 def hand_posterior_image(tracker: EMShiftTracker, frame_bgr: np.ndarray,
                          box: tuple[int, int, int, int]) -> np.ndarray | None:
     """P(hand | feature bin) of every pixel of `box` (x0, y0, x1, y1), averaged over 3x3
@@ -690,6 +768,35 @@ class StereoHandTracker:
     1.36, bottle12 640 3.45 -> 3.33 / 3.25); the segment's points still equal to the start
     frame (`background_gain` over the 4-sigma window: the box top, the cap) left out (seed 0:
     box1 640 1.27 -> 1.64, bottle3 640 1.37 -> 1.47, book4 640 0.74 -> 0.72).
+    `hand_offset_linear` ({"features", "weights", "bias"}, robot frame, m; None = off): a
+    learned linear correction of that per-frame offset from the segment cloud's shape
+    (`cloud_descriptors`), added where the cloud's axes are defined (the curl term stays).
+    Why: what the hand-built offset missed follows how the hand is seen (turned, curled,
+    partly behind the object). The studio hints: ridge (alpha 3, standardised, robust) of
+    the truth - offset-centre residual on axes (9) + sigmas + 5/95 % heights + median of
+    the calibration recordings 11/12/13 (both sizes), `palm_offset_left` refitted. Filtered
+    RMSE / worst / frames > 5 cm, filter seeds 0-7, each recording tracked end to end with
+    and without it (same code): held-out 640 box1 1.19/2.2/0 -> 1.11/2.3/0, book4 0.73 ->
+    0.71, bottle3 1.36/6.2/1.1 -> 1.24/6.2/1.6; 320 box1 1.06 -> 1.00, book4 0.97 -> 1.02,
+    bottle3 1.61/6.6/7.0 -> 1.51/6.1/5.6; demo bottle 2.07/15.1/25 -> 1.86/11.6/23, box
+    1.21 -> 1.08, book 1.36 -> 1.31; calibration 640 box11 1.01 -> 0.97, book13 0.75 -> 0.59,
+    bottle12 3.32/7.3/16.5 -> 2.95/7.0/13.4; 320 box11 1.12 -> 1.01, book13 1.23 -> 1.28,
+    bottle12 2.05 -> 1.76. `demograsp demo` evaluation (all tracked frames, seed 0): bottle
+    2.17/17.4 -> 2.19/15.1, box 1.24/4.4 -> 1.06/4.1, book 1.36/5.0 -> 1.30/5.0 cm, 10/10
+    everywhere. About 0.3 ms a frame (the quantiles). It is learned from the same three
+    objects: left out one calibration object at a time, every variant was worse than the
+    hand-built offset on the object left out (per-frame 1.58 -> 1.7-2.2 cm) -- a new object
+    needs its own calibration recording. Measured and dropped (4 filter seeds, offline on
+    the captured clouds, HEAD 1.20 / 0.73 / 1.35 at 640): the hand-built offset replaced by
+    a linear model (every group plus absolute height and depth: book4 640 0.99, 320 1.15);
+    corrections on the sigmas alone (box1 640 1.23), axes + sigmas at alpha 1 (box1 640
+    1.27), sigmas + heights + median (bottle3 320 1.58 -> 1.83), every group with curl and
+    skew (8 seeds: book4 640 0.83), alpha 10 (half the gain); the segment's points whose
+    depth equals the start frame's at that pixel (within 2 cm: static scene -- box top,
+    cap) left out, offsets refitted (book4 640 0.99, demo bottle 2.28: the fingers on the
+    object are at its depth; box1's grasp bias (+1.6, +0.7, +0.2) cm stayed, so it is not
+    box-top points); the filter's pixel sigma halved (demo mean 1.55 -> 1.42 but held-out
+    1.150 -> 1.164, bottle3 640 1.40).
     A view lost (or dropped as inconsistent) for `reseed_after` frames while the other tracks
     is re-seeded: the good view's hand region is searched along the epipolar line in the
     lost view (`epipolar_box`, depths within `reseed_depth` of the filter's estimate) and the
@@ -807,7 +914,7 @@ class StereoHandTracker:
                  hand_offset: tuple | np.ndarray | None = None,
                  hand_offset_ref: tuple | np.ndarray | None = None,
                  hand_curl_up: float = 0.0, hand_curl_extent: float = 0.045,
-                 rescue: bool = True,
+                 hand_offset_linear: dict | None = None, rescue: bool = True,
                  rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
                  last_gate: bool = True, depth_model: bool = False,
                  depth_model_table: float = 0.0) -> None:
@@ -839,6 +946,8 @@ class StereoHandTracker:
         self.hand_offset_rate = HAND_OFFSET_RATE
         self.hand_curl_up = float(hand_curl_up)
         self.hand_curl_extent = float(hand_curl_extent)
+        self.hand_offset_linear = None if hand_offset_linear is None else \
+            linear_offset_model(hand_offset_linear)
         self.table_z = None if table_z is None else float(table_z)
         self.hand_offset = None if hand_offset is None else np.asarray(hand_offset,
                                                                        float).reshape(3)
@@ -1206,7 +1315,7 @@ class StereoHandTracker:
                                                      self.robot_T_left[2, 3] - self.table_z))
         self._seg_last = p                   # the next frame's depth guess: without the offset
         if self.hand_offset is not None and np.all(np.isfinite(p)):
-            off = self._palm_offset(p, cov, prior is not None)
+            off = self._palm_offset(p, cov, prior is not None, pts)
             if off is not None:
                 p = p + off
             self._off_last = off
@@ -1220,20 +1329,32 @@ class StereoHandTracker:
                 p = np.full(3, np.nan)
         return pts, p, cov
 
-    def _palm_offset(self, p: np.ndarray, cov: np.ndarray, tracking: bool) -> np.ndarray | None:
+    def _palm_offset(self, p: np.ndarray, cov: np.ndarray, tracking: bool,
+                     points: np.ndarray | None = None) -> np.ndarray | None:
         """The segment centre -> palm centre offset of this frame (left frame, m; None before
         any is known): `hand_offset` in the cloud's principal frame (`principal_frame`), the
         last one where the axes are undefined, `hand_offset_ref` where it turns more than
-        `HAND_OFFSET_MAX_DEG` from it, plus the curl term (`hand_curl_up`), turned at most
-        `hand_offset_rate` m/s from the last frame's while `tracking` (not after a restart)."""
+        `HAND_OFFSET_MAX_DEG` from it, plus the curl term (`hand_curl_up`) and the linear
+        correction (`hand_offset_linear`, from the cloud's `points`; both only where the axes
+        are defined), turned at most `hand_offset_rate` m/s from the last frame's while
+        `tracking` (not after a restart)."""
         assert self.hand_offset is not None
         R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=HAND_AXES_RATIO)
         off = R @ self.hand_offset               # NaN where the cloud's axes are undefined
         extra = np.zeros(3)
+        corr = np.zeros(3)
         if self.hand_curl_up and np.all(np.isfinite(off)):
             # a curled hand's palm centre lies below its cloud's centre (robot up, left frame)
             extra = (self.hand_curl_up * curl_shortening(cov, self.hand_curl_extent)
                      * self.robot_T_left[2, :3])
+        if self.hand_offset_linear is not None and np.all(np.isfinite(off)):
+            feats, W, b = self.hand_offset_linear
+            x = cloud_descriptors(p[None] if points is None or len(points) == 0 else points,
+                                  p, cov, self.robot_T_left, feats, axes=R,
+                                  curl_extent=self.hand_curl_extent)
+            if np.all(np.isfinite(x)):
+                # robot-frame correction of the hand-built offset, into the left frame
+                corr = self.robot_T_left[:3, :3].T @ (x @ W + b)
         ref = self.hand_offset_ref
         if not np.all(np.isfinite(off)):
             off, extra = self._off_last, np.zeros(3)
@@ -1243,7 +1364,7 @@ class StereoHandTracker:
                 HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
             off, extra = ref, np.zeros(3)       # the cloud's axes are not the hand's
         if off is not None:
-            off = off + extra
+            off = off + extra + corr
         if off is not None and tracking and self._off_last is not None:
             # the hand turns smoothly; the cloud's axes can swap from one frame to the next
             step = off - self._off_last
@@ -1765,6 +1886,8 @@ def hint_tracker_kwargs(hints: dict) -> dict:
         kw["hand_curl_up"] = float(hints["palm_offset_curl_up"])
     if "hand_curl_extent_m" in hints:
         kw["hand_curl_extent"] = float(hints["hand_curl_extent_m"])
+    if "palm_offset_linear" in hints:
+        kw["hand_offset_linear"] = dict(hints["palm_offset_linear"])
     return kw
 
 
@@ -1785,7 +1908,9 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     `palm_offset_curl_up` (m per m) and `hand_curl_extent_m` (m): the per-frame offset gains
     curl_up x (how far the segment cloud's major-axis sigma is below the extent,
     `curl_shortening`) along the robot's up axis, for a hand curled round an object
-    (`StereoHandTracker` `hand_curl_up`)."""
+    (`StereoHandTracker` `hand_curl_up`); `palm_offset_linear` {"features": [...], "weights":
+    k x 3, "bias": 3} (robot frame, m): a linear correction of that per-frame offset from the
+    segment cloud's `cloud_descriptors` (`StereoHandTracker` `hand_offset_linear`)."""
     from demograsp.errors import RecordingError
 
     h = (meta or {}).get("tracking") or {}
@@ -1816,6 +1941,13 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
             raise RecordingError("tracking.palm_offset_hand_ref_left must be [dx, dy, dz]",
                                  source)
         out["palm_offset_hand_ref_left"] = off
+    if "palm_offset_linear" in out:
+        try:
+            feats, W, b = linear_offset_model(out["palm_offset_linear"],
+                                              "tracking.palm_offset_linear")
+        except ValueError as e:
+            raise RecordingError(str(e), source) from None
+        out["palm_offset_linear"] = {"features": feats, "weights": W, "bias": b}
     for key in ("palm_offset_curl_up", "hand_curl_extent_m"):
         if key in out:
             try:
