@@ -25,6 +25,10 @@ Methods named `conv*` train the convolutional network (`speech.ConvKeywordClassi
 each fold on the SAME training tracks as the fold's MLP, through the PyTorch environment
 (`data/speech/train_conv.py` as a subprocess, options per method from `--conv-params`);
 a suffix `-tNN` evaluates a model at threshold NN / 100 (`classifier-t50`, `conv-t40`).
+Training-set options in a method's conv params (`train_conv.DATA_KEYS`: `end_smooth`, the
+end window's front-end smoothing, and `onset_pre`, the first window's lead-in, which the model
+carries too; `near_weight`, how often the near-miss distractors are drawn) build that
+method's segments from the same tracks.
 
     python benchmarks/bench_speech.py [--quick] [--json OUT] [--methods classifier,sphinx]
     python benchmarks/bench_speech.py --methods classifier,conv --conv-params \
@@ -308,7 +312,7 @@ def main(argv=None) -> int:
             TC = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(TC)
             conv_params = json.loads(args.conv_params)
-            XY = None
+            XYs: dict[tuple, tuple] = {}
             for m in conv_methods:
                 cached = Path(args.model_cache) / f"fold{g + 1}_{m}.npz" \
                     if args.model_cache else None
@@ -316,15 +320,21 @@ def main(argv=None) -> int:
                     models[m] = S.load_keyword_model(cached)
                     continue
                 t0 = time.perf_counter()
-                if XY is None:   # the same training tracks as the fold's MLP
-                    XY = S.make_training_set(
+                params = dict(conv_params.get(m, {}))
+                # training-set options (train_conv.DATA_KEYS) make other training segments
+                # from the same tracks; MODEL_KEYS (end_smooth, onset_pre) also go to fit
+                data_kw = {k: params.pop(k) for k in TC.DATA_KEYS if k in params}
+                params.update({k: data_kw[k] for k in TC.MODEL_KEYS if k in data_kw})
+                key = tuple(sorted(data_kw.items()))
+                if key not in XYs:   # the same training tracks as the fold's MLP
+                    XYs[key] = S.make_training_set(
                         n_train, voices=train_voices, clips=train_library, seed=args.seed + g,
                         vtlp=args.vtlp, rate_jitter=args.rate_jitter,
                         focus_voices=focus_voices, focus_share=args.focus_share,
-                        features="windows")
+                        features="windows", **data_kw)
                 out = cached or Path(tempfile.mkdtemp(prefix="kwconv-")) / f"fold{g + 1}.npz"
-                TC.train_subprocess(*XY, out, python=args.torch_python,
-                                    **{"seed": args.seed + g, **conv_params.get(m, {})})
+                TC.train_subprocess(*XYs[key], out, python=args.torch_python,
+                                    **{"seed": args.seed + g, **params})
                 models[m] = S.load_keyword_model(out)
                 t_train.append(time.perf_counter() - t0)
         fold_words = sorted({w for v, w in library if v in set(test_voices)} | set(SIMILAR))

@@ -127,6 +127,92 @@ def test_segment_windows_are_the_20ms_pooled_onset_and_end_windows():
         S.make_training_set(1, features="mfcc")
 
 
+def test_end_window_from_other_energies_leaves_the_onset_window_alone():
+    """segment_windows(D_end=): the end window's columns come from D_end, the rest from D."""
+    rng = np.random.default_rng()
+    D = rng.uniform(-5, 45, (300, S.N_MELS)).astype(np.float32)
+    D_end = rng.uniform(-5, 45, D.shape).astype(np.float32)
+    segs = [(40, 110), (150, 200)]
+    n_on = (S.FEAT_PRE + S.FEAT_LEN) // S.CONV_TPOOL
+    X, Xe, Xo = (S.segment_windows(D, segs), S.segment_windows(D, segs, D_end),
+                 S.segment_windows(D_end, segs))
+    img = lambda A: A[:, :-2].reshape(len(segs), S.CONV_T, S.N_MELS)   # noqa: E731
+    assert np.array_equal(img(Xe)[:, :n_on + 2], img(X)[:, :n_on + 2])
+    assert np.array_equal(img(Xe)[:, n_on + 2:], img(Xo)[:, n_on + 2:])
+    assert np.array_equal(Xe[:, -2:], X[:, -2:])                         # duration, peak
+    assert not np.array_equal(Xe, X)
+    with pytest.raises(DemograspError, match="differ"):
+        S.segment_windows(D, segs, D_end[:-1])
+
+
+def test_end_smooth_flag_is_saved_and_old_models_keep_their_features(tmp_path):
+    """A model without `end_smooth` in its npz (every model before the flag) loads with the
+    segmenter's smoothing and gets exactly the old features; a model with end_smooth=1 gets
+    the unsmoothed end window, and detection computes it from the audio."""
+    rng = np.random.default_rng()
+    from demograsp.synth.audio import compose_speech_track
+
+    audio, _ = compose_speech_track(6.0, [(1.0, "start"), (3.5, "stop")], snr_db=15.0,
+                                    rng=int(rng.integers(1 << 30)))
+    m, _ = _tiny_net(rng, S.CONV_T, S.N_MELS)
+    m.save(tmp_path / "new.npz")
+    with np.load(tmp_path / "new.npz", allow_pickle=False) as z:
+        old = {k: z[k] for k in z.files if k != "end_smooth"}
+    np.savez(tmp_path / "old.npz", **old)
+    m_old = S.load_keyword_model(tmp_path / "old.npz")
+    assert m_old.end_smooth == S.FRONT_SMOOTH
+    D = S.floor_normalised(audio)
+    segs = S.voice_activity(D)
+    assert segs
+    assert np.array_equal(S.model_features(m_old, D, segs), S.segment_windows(D, segs))
+    m.end_smooth = 1
+    m.save(tmp_path / "es1.npz")
+    m1 = S.load_keyword_model(tmp_path / "es1.npz")
+    assert m1.end_smooth == 1
+    X1 = S.model_features(m1, D, segs, audio)
+    assert np.array_equal(X1, S.segment_windows(D, segs, S.floor_normalised(audio, smooth=1)))
+    assert not np.array_equal(X1, S.segment_windows(D, segs))
+    with pytest.raises(DemograspError, match="needs the audio"):
+        S.model_features(m1, D, segs)
+    # the training set with the flag: same segments and labels, other end windows only
+    Xa, ya = S.make_training_set(2, seed=3, track_s=8.0, features="windows")
+    Xb, yb = S.make_training_set(2, seed=3, track_s=8.0, features="windows", end_smooth=1)
+    n_on = ((S.FEAT_PRE + S.FEAT_LEN) // S.CONV_TPOOL + 2) * S.N_MELS
+    assert list(ya) == list(yb) and np.array_equal(Xa[:, :n_on], Xb[:, :n_on])
+    assert not np.array_equal(Xa, Xb)
+
+
+def test_onset_lead_in_moves_the_first_window_and_is_carried_by_the_model(tmp_path):
+    """segment_windows(pre=): the first window starts `pre` frames before the onset (same
+    length); a model's onset_pre is saved, defaults to FEAT_PRE for older files, and picks
+    the features detection computes."""
+    rng = np.random.default_rng()
+    D = rng.uniform(-5, 45, (400, S.N_MELS)).astype(np.float32)
+    Dc = np.clip(D, 0, 40)
+    segs = [(60, 130), (250, 300)]
+    pre = int(rng.integers(6, 40))
+    X, Xp = S.segment_windows(D, segs), S.segment_windows(D, segs, pre=pre)
+    assert Xp.shape == X.shape
+    img = Xp[:, :-2].reshape(2, S.CONV_T, S.N_MELS) * 10
+    a, b = segs[0]
+    assert np.allclose(img[0, 0], Dc[a - pre:a - pre + 2].mean(0), atol=1e-4)
+    n_on = (S.FEAT_PRE + S.FEAT_LEN) // S.CONV_TPOOL
+    assert np.array_equal(Xp.reshape(2, -1)[:, (n_on + 2) * S.N_MELS:-2],
+                          X.reshape(2, -1)[:, (n_on + 2) * S.N_MELS:-2])   # end window alike
+    with pytest.raises(DemograspError, match="lead-in"):
+        S.segment_windows(D, segs, pre=-1)
+    m, _ = _tiny_net(rng, S.CONV_T, S.N_MELS)
+    m.save(tmp_path / "old.npz")
+    with np.load(tmp_path / "old.npz", allow_pickle=False) as z:
+        np.savez(tmp_path / "old.npz", **{k: z[k] for k in z.files if k != "onset_pre"})
+    assert S.load_keyword_model(tmp_path / "old.npz").onset_pre == S.FEAT_PRE
+    m.onset_pre = pre
+    m.save(tmp_path / "lead.npz")
+    m2 = S.load_keyword_model(tmp_path / "lead.npz")
+    assert m2.onset_pre == pre
+    assert np.array_equal(S.model_features(m2, D, segs), Xp)
+
+
 def test_detect_words_uses_the_features_of_the_model_kind():
     """A conv model gets `segment_windows` rows: a tiny random net runs end to end."""
     rng = np.random.default_rng(0)

@@ -31,7 +31,11 @@ found only 25–75 % of the words at 10 dB here, with false alarms on "star", "s
      had never heard scored F1 0.66 at 10 dB. Options measured for the MLP on held-out
      voices and not better: a cepstral lifter (`KeywordClassifier(lifter=16)`), festival
      voices (`make_clips.py --extra --festival`), warp averaging at test time
-     (`detect_words(warps=)`).
+     (`detect_words(warps=)`). For the conv net, measured on the same folds and not better
+     than one net's seed spread (`data/speech/make_model.py`): the end window from the
+     unsmoothed front end (`ConvKeywordClassifier(end_smooth=1)`), a 0.2 s lead-in of the
+     onset window (`onset_pre=20`), near-miss distractors drawn twice as often, tempo
+     perturbation in training.
      `train_keyword_model(clips=load_word_clips(folder))` trains an MLP for other words
      (a conv net: `make_training_set(features="windows")` + `data/speech/train_conv.py`).
    - `method="sphinx"`: pocketsphinx (its bundled English model) decodes each segment as one
@@ -148,7 +152,10 @@ def prepare(audio: np.ndarray, sr: int) -> np.ndarray:
     return x
 
 
-def floor_normalised(audio16: np.ndarray, smooth: int = 5, warp: float = 1.0,
+FRONT_SMOOTH = 5     # frames of power smoothing in the front end (the segmenter's)
+
+
+def floor_normalised(audio16: np.ndarray, smooth: int = FRONT_SMOOTH, warp: float = 1.0,
                      lifter: int = 0) -> np.ndarray:
     """Log-mel energy above each band's noise floor (dB), (frames, N_MELS). The band powers
     are first averaged over `smooth` frames: a single 25 ms frame of noise in a narrow band
@@ -248,37 +255,54 @@ CONV_TPOOL = 2                                           # 20 ms per column of t
 CONV_T = (FEAT_PRE + FEAT_LEN) // CONV_TPOOL + 2 + (END_PRE + END_POST) // CONV_TPOOL  # 74
 
 
-def _windows(D: np.ndarray, segments: list[tuple[int, int]]
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The unpooled windows behind `segment_features`: (n, 105, N_MELS) from 5 frames before
-    each onset (masked from 0.25 s after its end), (n, 40, N_MELS) around its end, and the
-    durations (s); energies clipped to 0–40 dB."""
+def _windows(D: np.ndarray, segments: list[tuple[int, int]], D_end: np.ndarray | None = None,
+             pre: int = FEAT_PRE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unpooled windows behind `segment_features`: (n, 105, N_MELS) from `pre` (5) frames
+    before each onset (masked from 0.25 s after its end), (n, 40, N_MELS) around its end, and the
+    durations (s); energies clipped to 0–40 dB. D_end: the end window from these energies
+    instead of D (same frames; e.g. a less smoothed front end, `floor_normalised(smooth=)`).
+    pre: frames of the first window before the onset (its length stays FEAT_PRE + FEAT_LEN:
+    a longer lead-in shortens what it keeps after the onset)."""
     T = D.shape[0]
-    pad = max(FEAT_PRE, END_PRE)
-    Dp = np.concatenate([np.zeros((pad, N_MELS), np.float32),
-                         np.clip(D, 0.0, 40.0).astype(np.float32),
-                         np.zeros((FEAT_LEN + END_POST, N_MELS), np.float32)])
+    pre = int(pre)
+    if not 0 <= pre < FEAT_PRE + FEAT_LEN:
+        raise ConfigError(f"onset lead-in {pre} frames outside 0..{FEAT_PRE + FEAT_LEN - 1}")
+    pad = max(pre, END_PRE)
+
+    def padded(A: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.zeros((pad, N_MELS), np.float32),
+                               np.clip(A, 0.0, 40.0).astype(np.float32),
+                               np.zeros((FEAT_LEN + END_POST, N_MELS), np.float32)])
+
+    Dp = padded(D)
+    if D_end is not None and D_end.shape != D.shape:
+        raise DemograspError(f"end-window energies {D_end.shape} differ from the segment "
+                             f"energies {D.shape}")
+    Ep = Dp if D_end is None else padded(D_end)
     on = np.array([a for a, _ in segments])
     off = np.array([b for _, b in segments])
-    rel = np.arange(FEAT_PRE + FEAT_LEN)[None, :] - FEAT_PRE
+    rel = np.arange(FEAT_PRE + FEAT_LEN)[None, :] - pre
     W = Dp[pad + on[:, None] + rel]                                       # (n, t, bands)
     W = W * ((rel <= (off - on)[:, None] + FEAT_TAIL) & (on[:, None] + rel < T))[:, :, None]
-    E = Dp[pad + off[:, None] + np.arange(-END_PRE, END_POST)[None, :]]
+    E = Ep[pad + off[:, None] + np.arange(-END_PRE, END_POST)[None, :]]
     dur = np.minimum((off - on) * HOP / SR, 2.0)
     return W, E, dur
 
 
-def segment_windows(D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarray:
+def segment_windows(D: np.ndarray, segments: list[tuple[int, int]],
+                    D_end: np.ndarray | None = None, pre: int = FEAT_PRE) -> np.ndarray:
     """(n_segments, CONV_T * N_MELS + 2): the input of `ConvKeywordClassifier`, flattened
     so that it is an ordinary 2-D feature matrix. Per segment a (CONV_T, N_MELS) image in
     dB/10 — the first second from its onset and, after two empty columns, the 0.4 s around
     its end (the same windows as `segment_features`), pooled over 20 ms only and not over
     bands, so that the convolutions see formant shapes and the final burst — then its
-    duration (s) and peak (dB/10)."""
+    duration (s) and peak (dB/10). D_end: energies of the end window (default D), see
+    `ConvKeywordClassifier(end_smooth=)`; pre: the first window's lead-in before the onset
+    (frames), see `ConvKeywordClassifier(onset_pre=)`."""
     n_feat = CONV_T * N_MELS + 2
     if not segments:
         return np.zeros((0, n_feat), dtype=np.float32)
-    W, E, dur = _windows(D, segments)
+    W, E, dur = _windows(D, segments, D_end, pre)
     n = len(segments)
 
     def tpool(A: np.ndarray) -> np.ndarray:
@@ -426,25 +450,37 @@ class ConvKeywordClassifier:
     `fit` and exports the weights here); inference is numpy only. scikit-learn style:
     `predict_proba(X)`, `predict(X)`, learned attributes end in `_`. An ensemble of
     `len(nets_)` networks whose probabilities are averaged. Saved as arrays in an npz
-    (`kind` = "conv", no pickle)."""
+    (`kind` = "conv", no pickle).
+
+    end_smooth: the front-end smoothing (`floor_normalised(smooth=)`, frames) of the end
+    window's energies; the default FRONT_SMOOTH is the segmenter's own (one spectrogram for
+    both, every model before this flag). Saved with the weights, so that detection computes
+    the features the model was trained on (`model_features`). onset_pre: frames of the first
+    window before the segment's onset (default FEAT_PRE; more shows the net the weak start of
+    a word the segmenter cut off — the s of "stop", the t of "top"), saved likewise."""
 
     features = "windows"
 
     def __init__(self, input_shape: tuple[int, int] = (CONV_T, N_MELS), n_extra: int = 2,
-                 threshold: float = 0.5) -> None:
+                 threshold: float = 0.5, end_smooth: int = FRONT_SMOOTH,
+                 onset_pre: int = FEAT_PRE) -> None:
         self.input_shape = tuple(int(v) for v in input_shape)
         self.n_extra = int(n_extra)
         self.threshold = float(threshold)
+        self.end_smooth = int(end_smooth)
+        self.onset_pre = int(onset_pre)
 
     @classmethod
     def from_arrays(cls, classes, nets: list[dict], input_shape=(CONV_T, N_MELS),
-                    n_extra: int = 2, threshold: float = 0.5) -> "ConvKeywordClassifier":
+                    n_extra: int = 2, threshold: float = 0.5,
+                    end_smooth: int = FRONT_SMOOTH, onset_pre: int = FEAT_PRE
+                    ) -> "ConvKeywordClassifier":
         """nets: per network {"conv": [(W (O,C,kh,kw), b (O,), (ph, pw)), ...],
         "dense": [(W (in, out), b (out,)), ...]} (ReLU between all layers but the last).
         threshold: the keyword probability `detect_words` asks for by default (trained
         with label smoothing, the network is less sure than the MLP; chosen on held-out
         voices, `benchmarks/bench_speech.py`)."""
-        m = cls(input_shape, n_extra, threshold)
+        m = cls(input_shape, n_extra, threshold, end_smooth, onset_pre)
         m.classes_ = np.asarray(classes, dtype=str)
         m.nets_ = [{"conv": [(np.asarray(W, np.float32), np.asarray(b, np.float32),
                               (int(p[0]), int(p[1]))) for W, b, p in net["conv"]],
@@ -487,7 +523,8 @@ class ConvKeywordClassifier:
 
         arrays: dict = {"kind": "conv", "classes": self.classes_,
                         "input_shape": np.asarray(self.input_shape), "n_extra": self.n_extra,
-                        "n_models": len(self.nets_), "threshold": self.threshold}
+                        "n_models": len(self.nets_), "threshold": self.threshold,
+                        "end_smooth": self.end_smooth, "onset_pre": self.onset_pre}
         for m, net in enumerate(self.nets_):
             for k, (W, b, p) in enumerate(net["conv"]):
                 arrays[f"C{m}_{k}_W"], arrays[f"C{m}_{k}_b"] = W, b
@@ -521,7 +558,11 @@ class ConvKeywordClassifier:
                                        tuple(int(v) for v in z["input_shape"]),
                                        int(z["n_extra"]),
                                        float(z["threshold"]) if "threshold" in z.files
-                                       else 0.5)
+                                       else 0.5,
+                                       int(z["end_smooth"]) if "end_smooth" in z.files
+                                       else FRONT_SMOOTH,
+                                       int(z["onset_pre"]) if "onset_pre" in z.files
+                                       else FEAT_PRE)
         except (KeyError, ValueError, OSError) as exc:
             raise ConfigError(f"not a keyword model ({exc})", path) from None
 
@@ -539,10 +580,21 @@ def load_keyword_model(path: str | Path) -> "KeywordClassifier | ConvKeywordClas
     return ConvKeywordClassifier.load(path) if kind == "conv" else KeywordClassifier.load(path)
 
 
-def model_features(model, D: np.ndarray, segments: list[tuple[int, int]]) -> np.ndarray:
-    """The feature matrix a keyword model of either kind takes."""
+def model_features(model, D: np.ndarray, segments: list[tuple[int, int]],
+                   audio16: np.ndarray | None = None, warp: float = 1.0) -> np.ndarray:
+    """The feature matrix a keyword model of either kind takes. D: the floor-normalised
+    energies of `audio16` (16 kHz) at this `warp` (and the model's lifter); the audio itself
+    is needed only by a conv model whose end window has its own smoothing (`end_smooth`)."""
     if getattr(model, "features", "pooled") == "windows":
-        return segment_windows(D, segments)
+        es = int(getattr(model, "end_smooth", FRONT_SMOOTH))
+        pre = int(getattr(model, "onset_pre", FEAT_PRE))
+        if es == FRONT_SMOOTH:
+            return segment_windows(D, segments, pre=pre)
+        if audio16 is None:
+            raise ConfigError(f"this keyword model's end window has its own smoothing "
+                              f"({es} frames): model_features needs the audio")
+        return segment_windows(D, segments, floor_normalised(audio16, smooth=es, warp=warp),
+                               pre=pre)
     return segment_features(D, segments)
 
 
@@ -667,7 +719,9 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
                       seed: int = 0, track_s: float = 12.0, clips=None,
                       rate_jitter: float = 0.12, word_classes: bool = True,
                       vtlp: float = 0.0, focus_voices=None, focus_share: float = 0.0,
-                      lifter: int = 0, features: str = "pooled"
+                      lifter: int = 0, features: str = "pooled",
+                      end_smooth: int = FRONT_SMOOTH, near_weight: float = 4.0,
+                      onset_pre: int = FEAT_PRE
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Segments and labels from synthetic tracks (the same segmentation as at run time).
 
@@ -685,10 +739,12 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     shipped model keeps the studio's voices sharp while hearing 84 others). lifter: the
     features' cepstral lifter (`floor_normalised`; segmentation never uses it). features:
     "pooled" (`segment_features`, the MLP's) or "windows" (`segment_windows`, the conv
-    net's)."""
+    net's). end_smooth: the end window's front-end smoothing (windows only; see
+    `ConvKeywordClassifier(end_smooth=)`, the model must be made with the same value).
+    near_weight: how much more often the near-miss distractors are drawn. onset_pre: the
+    first window's lead-in (windows only; `ConvKeywordClassifier(onset_pre=)`)."""
     if features not in ("pooled", "windows"):
         raise ConfigError(f"unknown features {features!r} (pooled, windows)")
-    featurize = segment_windows if features == "windows" else segment_features
     from demograsp.synth.audio import bundled_clips, compose_speech_track
 
     library = bundled_clips() if clips is None else dict(clips)
@@ -703,8 +759,8 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
         # words within two letter edits of a keyword (star, stark, top, stock, step, starts,
         # pop, art) are the hard negatives: draw them four times as often
         words = sorted({w for _, w in lib} - set(keywords))
-        weight = np.array([4.0 if min(_edit_distance(d, k) for k in keywords) <= 2 else 1.0
-                           for d in words])
+        weight = np.array([near_weight if min(_edit_distance(d, k) for k in keywords) <= 2
+                           else 1.0 for d in words])
         return words, weight / weight.sum()
 
     choices = {"all": distractors(library)}
@@ -733,8 +789,10 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
                                             rate_jitter=rate_jitter)
         segs = voice_activity(floor_normalised(audio))
         # features of this track as heard by a talker with a longer / shorter vocal tract
-        D = floor_normalised(audio, warp=1.0 + rng.uniform(-vtlp, vtlp), lifter=lifter) \
-            if vtlp else floor_normalised(audio, lifter=lifter)
+        warp = 1.0 + rng.uniform(-vtlp, vtlp) if vtlp else 1.0
+        D = floor_normalised(audio, warp=warp, lifter=lifter)
+        D_end = floor_normalised(audio, smooth=end_smooth, warp=warp, lifter=lifter) \
+            if features == "windows" and end_smooth != FRONT_SMOOTH else None
         onsets = np.array([e["onset_s"] for e in truth])
         labels = []
         for a, _ in segs:
@@ -749,7 +807,8 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
                 b = int(round(e["offset_s"] * SR / HOP)) + int(rng.integers(-5, 6))
                 extra.append((max(a, 0), max(b, a + 5)))
                 labels.append(e["word"])
-        X.append(featurize(D, segs + extra))
+        X.append(segment_windows(D, segs + extra, D_end, onset_pre) if features == "windows"
+                 else segment_features(D, segs + extra))
         y.extend(labels)
     return np.concatenate(X), np.asarray(y)
 
@@ -1006,7 +1065,7 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
     lifter = getattr(model, "lifter", 0)
     P = np.mean([model.predict_proba(model_features(
         model, D if (w == 1.0 and not lifter) else floor_normalised(x, warp=w, lifter=lifter),
-        segs)) for w in warps], axis=0)
+        segs, x, w)) for w in warps], axis=0)
     if adapt:
         P = adapt_to_talker(D, segs, P, model.classes_, words, threshold=threshold,
                             **(adapt if isinstance(adapt, dict) else {}))

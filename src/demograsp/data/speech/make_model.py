@@ -22,6 +22,24 @@ Averaged into ensembles the gains shrink (the shipped 3 nets + the wide one 0.89
 net's +0.026 / +0.019 over the ensemble is within one net's seed spread (±0.02); the shipped
 recipe stays. Remaining errors are the same voices: flite-slt "star"/"stark" -> "start",
 flite-kal16's "start" missed, real "stop"s missed.
+Aimed at those errors, measured as single nets on the same folds and tracks (600 tracks, seed
+= fold; the shipped-recipe single net 0.90 / 0.86 / 0.81), none shipped:
+- the end window from the unsmoothed front end (`--conv-params '{"end_smooth": 1}'`, the model
+  carries the flag) 0.91 / 0.86 / 0.81. kal16's "start" is still missed 11 times (all SNRs): its
+  final t is not lost, it is heard as the k of "stark" (its fold model at 30 dB: start
+  0.50-0.66, stark 0.24-0.35; at 10 dB the segment ends before the burst). The burst
+  spectra do not carry t vs k across the flite voices: t peaks at 3.5 kHz (kal16), 5.5
+  (slt), 4.0 (awb), 2.4 (rms), k at 1.9, 2.1, 2.4, 3.5 kHz.
+- a 0.2 s lead-in of the onset window (`{"onset_pre": 20}`; the segmenter starts awb's and
+  rms's words 0.1-0.2 s late, after their weak s or t) 0.90 / 0.85 / 0.83: rms's "top" ->
+  "stop" false alarms 7 -> 3, but more real "stop"s missed at 10 dB (9 vs 7).
+- near-miss distractors drawn 8x instead of 4x (`{"near_weight": 8}`) 0.90 / 0.84 / 0.80:
+  slt / awb false alarms 28 -> 20, recall down (16 real "stop"s missed vs 15).
+- tempo perturbation without pitch change (`{"stretch": 0.15}`, train_conv `_stretch`)
+  0.90 / 0.87 / 0.82.
+- lead-in + tempo (`{"onset_pre": 20, "stretch": 0.15}`) 0.91 / 0.86 / 0.82.
+Each is within one net's seed spread (±0.02) of the shipped-recipe net and none reaches the
+shipped ensemble at 10 dB, so none was grown into a 3-net ensemble.
 The MLP (without `--conv`): `--lifter 16` (features without the talker's pitch harmonics)
 with the festival voices and 1200 tracks scored held-out F1 0.90 / 0.80 / 0.68 (MLP recipe
 then 0.86 / 0.78 / 0.68) but heard one studio "stop" of the bottle demo as "stock".
@@ -79,12 +97,17 @@ def main(argv=None) -> int:
         spec = importlib.util.spec_from_file_location("train_conv", HERE / "train_conv.py")
         TC = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(TC)
+        params = json.loads(args.conv_params)
+        # training-set options (train_conv.DATA_KEYS) go to make_training_set; MODEL_KEYS
+        # (end_smooth, onset_pre: the model computes those features again) to fit as well
+        data_kw = {k: params.pop(k) for k in TC.DATA_KEYS if k in params}
+        params.update({k: data_kw[k] for k in TC.MODEL_KEYS if k in data_kw})
         X, y = S.make_training_set(args.tracks, voices=None, clips=clips, seed=args.seed,
                                    vtlp=args.vtlp, rate_jitter=args.rate_jitter,
                                    focus_voices=focus, focus_share=args.focus_share,
-                                   features="windows")
+                                   features="windows", **data_kw)
         TC.train_subprocess(X, y, args.out, python=args.torch_python,
-                            **{"seed": args.seed, **json.loads(args.conv_params)})
+                            **{"seed": args.seed, **params})
         print(f"conv model: trained on {len({v for v, _ in clips})} voices, {args.tracks} "
               f"tracks ({len(X)} segments) in {time.perf_counter() - t0:.0f} s -> {args.out}",
               file=sys.stderr)

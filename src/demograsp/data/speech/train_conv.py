@@ -12,7 +12,8 @@ This module is the estimator's `fit`: `fit(X, y) -> ConvKeywordClassifier`, X th
 Training: AdamW with a one-cycle learning rate, label smoothing, and on every batch a
 random shift of the mel axis by up to `shift` bands (another vocal-tract length), up to two
 frequency masks and one short time mask inside the first second (SpecAugment; never on the
-end window, where erasing the final t would turn "start" into "star"). Batch norm is
+end window, where erasing the final t would turn "start" into "star"); optionally (`stretch`)
+a tempo perturbation of each example (`_stretch`). Batch norm is
 folded into the convolutions at export. One thread (`torch.set_num_threads(1)`): the
 development machine's two cores are shared.
 
@@ -38,7 +39,12 @@ TORCH_PYTHON = ROOT / ".venv-torch" / "bin" / "python"
 
 DEFAULTS = {"channels": (8, 16, 32), "hidden": 64, "epochs": 30, "batch": 128, "lr": 3e-3,
             "weight_decay": 1e-3, "dropout": 0.3, "label_smoothing": 0.1, "shift": 2,
-            "freq_mask": 5, "time_mask": 4, "n_models": 1, "seed": 0, "threshold": 0.5}
+            "freq_mask": 5, "time_mask": 4, "n_models": 1, "seed": 0, "threshold": 0.5,
+            "end_smooth": 5, "onset_pre": 5, "stretch": 0.0}
+# options of the training SET (speech.make_training_set), not of fit: callers pass them there;
+# MODEL_KEYS go to both (the features and the model, which must compute them again)
+DATA_KEYS = ("end_smooth", "onset_pre", "near_weight")
+MODEL_KEYS = ("end_smooth", "onset_pre")
 
 
 def _net(n_classes: int, channels, hidden: int, input_shape, n_extra: int, dropout: float):
@@ -115,9 +121,42 @@ def _augment(img, rng: np.random.Generator, shift: int, freq_mask: int, time_mas
     return img * torch.as_tensor(mask)
 
 
+def _stretch(img, extra, rng: np.random.Generator, stretch: float, first_cols: int,
+             end_cols: int, onset_col: float, end_col: float):
+    """Tempo perturbation without a change of pitch or formants: each example's columns
+    resampled (linear interpolation) by a factor in 1 ± `stretch` about the onset in the first
+    window and about the segment's end in the end window (its last `end_cols` columns);
+    what comes from outside a window is zero; the duration feature (extra[:, 0]) scales too.
+    Speaking-rate jitter of the tracks (resampling) moves pitch and formants with the tempo;
+    this moves the tempo alone."""
+    import torch
+
+    n, _, T, F = img.shape
+    r = rng.uniform(1.0 - stretch, 1.0 + stretch, n)
+    src = np.full((n, T), -1.0)
+    for a0, a1, c in ((0, first_cols, onset_col), (T - end_cols, T, T - end_cols + end_col)):
+        sc = c + (np.arange(a0, a1)[None, :] - c) / r[:, None]
+        sc[(sc < a0) | (sc > a1 - 1)] = -1.0
+        src[:, a0:a1] = sc
+    valid = src >= 0
+    pos = np.clip(src, 0, T - 1)
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, T - 1)
+    w = torch.as_tensor(((pos - lo) * valid).astype(np.float32))[:, None, :, None]
+    v = torch.as_tensor(valid.astype(np.float32))[:, None, :, None]
+    g_lo = torch.gather(img, 2, torch.as_tensor(lo)[:, None, :, None].expand(n, 1, T, F))
+    g_hi = torch.gather(img, 2, torch.as_tensor(hi)[:, None, :, None].expand(n, 1, T, F))
+    out = (g_lo * (1.0 - w) + g_hi * w) * v
+    extra = extra.clone()
+    extra[:, 0] = torch.clamp(extra[:, 0] * torch.as_tensor(r, dtype=extra.dtype), max=2.0)
+    return out, extra
+
+
 def fit(X: np.ndarray, y, *, input_shape=None, n_extra: int = 2, log=None, **params):
     """Train the ensemble on X (rows of `segment_windows`) and labels y; returns a
-    `demograsp.speech.ConvKeywordClassifier` (numpy)."""
+    `demograsp.speech.ConvKeywordClassifier` (numpy). end_smooth and onset_pre must be the
+    values X was made with (`make_training_set`): the model carries them to detection;
+    near_weight (a training-set option) is ignored here."""
     import torch
     import torch.nn.functional as Fn
 
@@ -127,6 +166,7 @@ def fit(X: np.ndarray, y, *, input_shape=None, n_extra: int = 2, log=None, **par
     torch.set_num_threads(1)
     T, F = input_shape or (S.CONV_T, S.N_MELS)
     first_cols = (S.FEAT_PRE + S.FEAT_LEN) // S.CONV_TPOOL
+    end_cols = (S.END_PRE + S.END_POST) // S.CONV_TPOOL
     X = np.asarray(X, np.float32)
     classes, yi = np.unique(np.asarray(y).astype(str), return_inverse=True)
     img = torch.as_tensor(X[:, : T * F].reshape(-1, 1, T, F))
@@ -151,9 +191,14 @@ def fit(X: np.ndarray, y, *, input_shape=None, n_extra: int = 2, log=None, **par
             total = 0.0
             for k in range(steps):
                 b = order[k * int(p["batch"]):(k + 1) * int(p["batch"])]
-                xb = _augment(img[b], rng, int(p["shift"]), int(p["freq_mask"]),
+                xb, eb = img[b], extra[b]
+                if float(p["stretch"]) > 0:
+                    xb, eb = _stretch(xb, eb, rng, float(p["stretch"]), first_cols,
+                                      end_cols, int(p["onset_pre"]) / S.CONV_TPOOL,
+                                      S.END_PRE / S.CONV_TPOOL)
+                xb = _augment(xb, rng, int(p["shift"]), int(p["freq_mask"]),
                               int(p["time_mask"]), first_cols)
-                loss = Fn.cross_entropy(net(xb, extra[b]), target[b],
+                loss = Fn.cross_entropy(net(xb, eb), target[b],
                                         label_smoothing=float(p["label_smoothing"]))
                 opt.zero_grad()
                 loss.backward()
@@ -175,7 +220,9 @@ def fit(X: np.ndarray, y, *, input_shape=None, n_extra: int = 2, log=None, **par
             raise RuntimeError(f"numpy inference differs from torch by "
                                f"{np.abs(got - ref).max():.2g}")
     return S.ConvKeywordClassifier.from_arrays(classes, nets, (T, F), n_extra,
-                                               threshold=float(p["threshold"]))
+                                               threshold=float(p["threshold"]),
+                                               end_smooth=int(p["end_smooth"]),
+                                               onset_pre=int(p["onset_pre"]))
 
 
 def train_subprocess(X: np.ndarray, y, out: str | Path, *, python: str | Path | None = None,
