@@ -234,7 +234,8 @@ def bench_studio(root: Path, quick: bool) -> dict:
             secs = time.perf_counter() - t0
             P, conf, info = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
                                            tr.scores_left, tr.scores_right, tr.lost_left,
-                                           tr.lost_right, rec.fps, rec.robot_T_left)
+                                           tr.lost_right, rec.fps, rec.robot_T_left,
+                                           depth_scale=tr.depth_scale)
             both = ~tr.lost_left & ~tr.lost_right
             cache[(name, corr)] = dict(raw=tr.p_robot, filt=P, truth=truth, both=both,
                                        size=size)
@@ -305,7 +306,8 @@ def _calibration_offsets(calib: list) -> dict:
                                  keep_states=False, **kw)
             P, _c, _i = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
                                        tr.scores_left, tr.scores_right, tr.lost_left,
-                                       tr.lost_right, rec.fps, rec.robot_T_left)
+                                       tr.lost_right, rec.fps, rec.robot_T_left,
+                                       depth_scale=tr.depth_scale)
             both = ~tr.lost_left & ~tr.lost_right
             diffs.setdefault((corr, size), []).append((truth - P)[both])
     return {k: np.nanmedian(np.concatenate(v), axis=0) for k, v in diffs.items()}
@@ -344,7 +346,8 @@ def bench_product(root: Path, quick: bool) -> dict:
         for seed in range(3):
             P, _c, _i = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
                                        tr.scores_left, tr.scores_right, tr.lost_left,
-                                       tr.lost_right, rec.fps, rec.robot_T_left, seed=seed)
+                                       tr.lost_right, rec.fps, rec.robot_T_left, seed=seed,
+                                       depth_scale=tr.depth_scale)
             e = _err(P + tr.offset, truth, both)
             e["over_5cm"] = int(np.sum(both & (np.linalg.norm(P + tr.offset - truth, axis=1)
                                                > 0.05)))

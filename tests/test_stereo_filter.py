@@ -11,8 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from demograsp.geometry.camera import StereoCamera
-from demograsp.tracking.filter import ParticleFilter3D, estimate_pixel_noise, rts_smooth
-from demograsp.tracking.stereo import filter_centres
+from demograsp.tracking.filter import (ParticleFilter3D, estimate_pixel_noise,
+                                      estimate_point_noise, rts_smooth)
+from demograsp.tracking.stereo import (filter_centres, occlusion_depth_scale,
+                                      relative_scores)
 
 MOCAP = Path(__file__).parent / "data" / "dfki_hand_mocap" / "recording.tsv"
 FPS = 25.0
@@ -220,6 +222,170 @@ def test_score_power_trusts_a_low_score_jump_less(cam):
             moved[power] += float(np.linalg.norm(est.p_left - before)) / 4
             assert 0.0 <= est.confidence <= 1.0
     assert moved[8.0] < 0.85 * moved[1.0]
+
+
+def random_cov(rng: np.random.Generator) -> np.ndarray:
+    """A random anisotropic 3x3 covariance, sds 2-6 mm, random axes."""
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return (q * rng.uniform(0.002, 0.006, 3) ** 2) @ q.T
+
+
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_point_noise_estimate_recovers_the_covariance(reach, seed):
+    """Second differences of the real reach plus fresh anisotropic 3D noise give back the
+    noise covariance (a few wild points left out; the motion's own curvature adds a
+    little; ~150 effective samples: variances within 0.5-2x along every direction)."""
+    rng = np.random.default_rng(seed)
+    C = random_cov(rng)
+    p = reach + rng.multivariate_normal(np.zeros(3), C, len(reach))
+    p[rng.choice(len(p), 5, replace=False)] += 0.2          # a few jumps
+    got = estimate_point_noise(p)
+    ev = np.linalg.eigvalsh(np.linalg.solve(np.linalg.cholesky(C), np.linalg.solve(
+        np.linalg.cholesky(C), got).T))                        # whitened: ~ identity
+    assert np.all(ev > 0.5) and np.all(ev < 2.0), ev
+    valid = np.zeros(len(p), bool)
+    assert np.allclose(estimate_point_noise(p, valid), np.eye(3) * 1e-6)   # too few: floor
+
+
+def dense_like_pairs(cam, p, rng, C):
+    """Both views projected from ONE noisy 3D point per frame (as dense pairing feeds the
+    filter): the views' pixel errors are correlated and the disparity is precise."""
+    q = p + rng.multivariate_normal(np.zeros(3), C, len(p))
+    return cam.project(q, "left"), cam.project(q, "right")
+
+
+def test_measured_noise_beats_the_pixel_model_on_dense_like_pairs(cam):
+    """Pairs from one 3D point (depth noise 3 mm, lateral 1 mm) look like ~1 px of centre
+    noise per view, which the pixel model turns into centimetres of depth noise, so on the
+    real reach played 3x faster its forward filter lags in depth; the measured covariance
+    follows it (smoothed: below the raw points), and "auto" picks it. Independent centres
+    keep the pixel model under "auto"."""
+    rng = np.random.default_rng()
+    p = load_mocap()[::12][:300]
+    p = p - p.mean(0)
+    fast = p[:, [1, 2, 0]] * np.array([1.0, -1.0, 1.0]) + np.array([0.0, 0.05, 1.0])
+    ray = np.array([0.0, 0.0, 1.0])
+    C = np.diag([0.001, 0.001, 0.003]) ** 2
+    ul, ur = dense_like_pairs(cam, fast, rng, C)
+    n = len(fast)
+    ones, lost = np.ones(n), np.zeros(n, bool)
+    raw = rmse(cam.triangulate(ul, ur), fast)
+    seed = int(rng.integers(1 << 30))
+    err = {}
+    for mode in ("pixel", "measured", "auto"):
+        for smooth in (False, True):
+            P, _c, info = filter_centres(cam, ul, ur, ones, ones, lost, lost, FPS,
+                                         measurement_noise=mode, noise_scale=1.0, seed=seed,
+                                         smooth=smooth)
+            err[mode, smooth] = rmse(P, fast)
+        if mode == "auto":
+            got = info["measurement_cov"]
+            assert got is not None
+            # the fast motion's own curvature adds a little (sd within ~1.6x)
+            assert 0.5 * C[2, 2] < float(ray @ got @ ray) < 2.5 * C[2, 2]
+    assert err["measured", False] < 0.5 * err["pixel", False], (err, seed)
+    assert err["measured", True] < raw, (err, raw, seed)
+    assert err["auto", True] == pytest.approx(err["measured", True])
+    ul2, ur2 = noisy_views(cam, fast, 1.0, rng)           # independent centres
+    _p, _c, info = filter_centres(cam, ul2, ur2, ones, ones, lost, lost, FPS)
+    assert info["measurement_cov"] is None
+    with pytest.raises(ValueError):
+        filter_centres(cam, ul, ur, ones, ones, lost, lost, FPS, measurement_noise="best")
+
+
+def test_robust_measurement_resists_one_wild_pair(cam):
+    """With a sharp measured covariance the optimal proposal moves every particle toward a
+    wild pair (20-30 cm off along the ray, fresh each run); the Student-t inflation keeps
+    the estimate near the still hand."""
+    rng = np.random.default_rng()
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.9, 1.2)])
+    wild = p * (1.0 + rng.uniform(0.2, 0.3) / np.linalg.norm(p))
+    C = np.diag([0.001, 0.001, 0.003]) ** 2
+    moved = {}
+    for robust in (False, True):
+        pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=int(rng.integers(1 << 30)),
+                              measurement_cov=C, robust_measurement=robust)
+        pf.init(p, sigma=0.005)
+        ul, ur = cam.project(p[None], "left")[0], cam.project(p[None], "right")[0]
+        for _ in range(15):
+            pf.predict()
+            est = pf.update(ul, ur)
+        before = est.p_left.copy()
+        pf.predict()
+        est = pf.update(cam.project(wild[None], "left")[0], cam.project(wild[None], "right")[0])
+        moved[robust] = float(np.linalg.norm(est.p_left - before))
+    assert moved[True] < 0.3 * moved[False], moved
+
+
+@settings(max_examples=5, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_relative_scores_see_drops_not_levels(seed):
+    """A view with its own steady level scores ~1 against its running median; a drop below
+    it shows as the ratio; frames not valid do not count in the reference."""
+    rng = np.random.default_rng(seed)
+    level = rng.uniform(0.5, 0.95)
+    sc = np.clip(level + rng.normal(0, 0.005, 200), 0, 1)
+    sc[150:155] = level * 0.7
+    valid = np.ones(200, bool)
+    valid[100:110] = False
+    sc[100:110] = 0.0
+    rel = relative_scores(sc, valid, 50)
+    assert np.all(rel <= 1.0)
+    assert np.all(rel[60:100] > 0.97)
+    assert np.allclose(rel[150:155], 0.7, atol=0.03)
+    assert np.all(rel[156:200] > 0.97)                     # the drop is not the new level
+
+
+def test_occlusion_depth_scale_flags_a_shrunk_segment():
+    """Point counts at their own level give 1; a run far below the running median (the
+    hand behind an object) gets (ratio / q)^power; frames without a dense point stay 1
+    and do not pull the reference down. Fresh random level each run."""
+    rng = np.random.default_rng()
+    level = rng.uniform(300, 1200)
+    n = np.round(level * rng.uniform(0.9, 1.1, 200))
+    n[120:130] = np.round(level * 0.2)
+    n[60:70] = 0
+    valid = n > 0
+    f = occlusion_depth_scale(n, valid, ratio=0.6, power=4.0)
+    assert np.all(f >= 1.0)
+    assert np.all(f[:120] == 1.0) and np.all(f[135:] == 1.0)
+    q = n[120:123] / np.median(n[70:120])
+    assert np.allclose(f[120:123], (0.6 / q) ** 4, rtol=0.15)
+    assert np.all(f[123:130] > 10.0)      # the run itself enters the median only slowly
+
+
+def test_depth_scale_keeps_the_ray_and_lets_the_depth_coast(cam):
+    """A measurement jumped along its viewing ray (as a half-hidden hand's visible centre
+    does) moves a filter with a large depth scale far less, while a sideways jump still
+    moves it as much. Fresh random point and jumps each run."""
+    rng = np.random.default_rng()
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.9, 1.2)])
+    ray = p / np.linalg.norm(p)
+    side = np.cross(ray, [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    C = np.diag([0.001, 0.001, 0.003]) ** 2
+    moved = {}
+    for kind, jump in (("depth", ray * rng.uniform(0.04, 0.06)),
+                       ("side", side * rng.uniform(0.01, 0.02))):
+        for scale in (1.0, 400.0):
+            tot = 0.0
+            for seed in range(3):
+                pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=seed, measurement_cov=C)
+                pf.init(p, sigma=0.005)
+                ul, ur = cam.project(p[None], "left")[0], cam.project(p[None], "right")[0]
+                for _ in range(15):
+                    pf.predict()
+                    est = pf.update(ul, ur)
+                before = est.p_left.copy()
+                q = (p + jump)[None]
+                pf.predict()
+                est = pf.update(cam.project(q, "left")[0], cam.project(q, "right")[0],
+                                depth_scale=scale)
+                tot += float(np.linalg.norm(est.p_left - before)) / 3
+            moved[kind, scale] = tot
+    assert moved["depth", 400.0] < 0.4 * moved["depth", 1.0], moved
+    assert moved["side", 400.0] > 0.7 * moved["side", 1.0], moved
 
 
 # --------------------------------------------------------------------------- segment hand point

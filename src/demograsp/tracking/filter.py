@@ -13,7 +13,10 @@ particle is a state (x, y, z, vx, vy, vz) in the LEFT camera frame (metres, m/s)
 - proposal (`proposal="optimal"`, the default): with both views present, each particle's
   motion noise is drawn given the measurement -- from p(x_t | x_{t-1}, z_t) for the
   triangulated point z_t with its covariance from the pixel noise (linear-Gaussian in
-  position: Doucet, Godsill & Andrieu 2000) -- and weighted by p(z_t | x_{t-1}). With the
+  position: Doucet, Godsill & Andrieu 2000) -- and weighted by p(z_t | x_{t-1}); that
+  covariance is `measurement_cov` where the data gave one (`estimate_point_noise`: dense
+  pairs err together in both views, so their depth noise is far below what independent
+  pixel noise implies). With the
   prior proposal ("prior") a sharp measurement starves the cloud: measured on the studio
   recordings with dense stereo, the forward filter lagged fast reaches by up to 5 cm and
   ended worse than the raw points (1.26 vs 0.78 cm after a constant offset, box seed 1);
@@ -70,7 +73,17 @@ class ParticleFilter3D:
     see the module docstring) or "prior" (plain SIR); `seed` = seed or Generator for every
     random draw; `score_power` = each view's score is raised to this power before it weights
     that view's squared error (the confidence keeps the plain scores): >1 trusts a view whose
-    histogram match dropped much less than a well-tracked one.
+    histogram match dropped much less than a well-tracked one. `measurement_cov` (3, 3), left
+    frame, m^2, or None: the triangulated point's noise covariance at scores 1, measured
+    (`estimate_point_noise`) rather than derived from `pixel_sigma` with independent views --
+    a pair projected from one dense-stereo 3D point has far less disparity noise than two
+    independent centres (studio: 0.3 cm depth noise against the 3-4 cm the pixel model
+    says); the views' scores still inflate it (by the pixel model's ratio).
+    `robust_measurement`: the optimal proposal moves every particle toward the triangulated
+    point whatever its weight, so one wild pair (a centroid pair among dense ones, a view
+    just re-acquired) drags the whole cloud; with this on, the measurement covariance is
+    inflated by the Student-t factor (nu + d2) / (nu + 3) of its distance d2 from the
+    predicted cloud (one EM step of a Student-t measurement).
     """
 
     def __init__(self, camera: StereoCamera, n_particles: int = 1500, pixel_sigma: float = 2.0,
@@ -80,7 +93,9 @@ class ParticleFilter3D:
                  reinit_px: float = 40.0, min_score: float = 0.05, velocity_tau: float = 1.0,
                  coast_accel_sigma: float = 2.0, coast_tau: float = 0.3,
                  confidence_scale: float = 0.05, proposal: str = "optimal",
-                 seed: int | np.random.Generator | None = 0, score_power: float = 1.0) -> None:
+                 seed: int | np.random.Generator | None = 0, score_power: float = 1.0,
+                 measurement_cov: np.ndarray | None = None,
+                 robust_measurement: bool = False) -> None:
         self.camera = camera
         self.n = int(n_particles)
         self.pixel_sigma = float(pixel_sigma)
@@ -94,6 +109,9 @@ class ParticleFilter3D:
         self.reinit_px = float(reinit_px)
         self.min_score = float(min_score)
         self.score_power = float(score_power)
+        self.measurement_cov = None if measurement_cov is None else np.asarray(
+            measurement_cov, float).reshape(3, 3)
+        self.robust_measurement = bool(robust_measurement)
         self.velocity_tau = float(velocity_tau)
         self.coast_accel_sigma = float(coast_accel_sigma)
         self.coast_tau = float(coast_tau)
@@ -102,6 +120,7 @@ class ParticleFilter3D:
             raise ValueError(f"proposal must be 'prior' or 'optimal', not {proposal!r}")
         self.proposal = proposal
         self._pending: tuple[float, float] | None = None   # (dt, accel sigma) not yet drawn
+        self._depth_scale = 1.0
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.particles = np.zeros((self.n, 6))
         self.logw = np.full(self.n, -np.log(self.n))
@@ -207,12 +226,32 @@ class ParticleFilter3D:
                                       self.pixel_sigma ** 2 / s_r)
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(Rm)) and z[2] > 0.05):
             return False
+        if self.measurement_cov is not None:
+            # measured noise shape and size; the scores inflate it as they do the pixel model
+            _z1, R1 = self._triangulate_cov(uv_l, uv_r, self.pixel_sigma ** 2,
+                                            self.pixel_sigma ** 2)
+            ratio = float(np.trace(Rm) / max(np.trace(R1), 1e-30))
+            Rm = self.measurement_cov * (ratio if np.isfinite(ratio) else 1.0)
         self._pending = None
         q = sa * sa
         Q = np.zeros((6, 6))
         Q[:3, :3] = np.eye(3) * (0.25 * dt ** 4 * q)
         Q[:3, 3:] = Q[3:, :3] = np.eye(3) * (0.5 * dt ** 3 * q)
         Q[3:, 3:] = np.eye(3) * (dt * dt * q)
+        if self._depth_scale > 1.0:
+            ray = z / max(float(np.linalg.norm(z)), 1e-9)
+            Rm = Rm + (self._depth_scale - 1.0) * float(ray @ Rm @ ray) * np.outer(ray, ray)
+        if self.robust_measurement and np.isfinite(self.student_nu):
+            # distance of the measurement from the predicted cloud: a wild one counts less
+            w = np.exp(self.logw - np.max(self.logw))
+            w /= w.sum()
+            m = w @ self.particles[:, :3]
+            dp = self.particles[:, :3] - m
+            St = (dp * w[:, None]).T @ dp + Q[:3, :3] + Rm
+            r = z - m
+            d2 = float(r @ np.linalg.solve(St, r))
+            if np.isfinite(d2):
+                Rm = Rm * max(1.0, (self.student_nu + d2) / (self.student_nu + 3.0))
         S = Q[:3, :3] + Rm
         S_inv = np.linalg.inv(S)
         K = Q[:, :3] @ S_inv                                  # (6, 3)
@@ -251,9 +290,14 @@ class ParticleFilter3D:
 
     # ------------------------------------------------------------------ update
     def update(self, uv_left: np.ndarray | None, uv_right: np.ndarray | None,
-               score_left: float = 1.0, score_right: float = 1.0) -> FilterEstimate:
+               score_left: float = 1.0, score_right: float = 1.0,
+               depth_scale: float = 1.0) -> FilterEstimate:
         """Weight the particles by the tracked centres (pixels, distorted as measured; None or
-        NaN = that view lost), resample when needed, return the estimate."""
+        NaN = that view lost), resample when needed, return the estimate. `depth_scale` >= 1
+        multiplies the triangulated measurement's variance along its viewing ray (optimal
+        proposal only): the hand partly hidden behind a nearer object, whose visible part's
+        centre is off in depth far more than across."""
+        self._depth_scale = max(float(depth_scale), 1.0) if np.isfinite(depth_scale) else 1.0
         uv_l = self._clean(uv_left, score_left, "left")
         uv_r = self._clean(uv_right, score_right, "right")
         c_l = float(np.clip(score_left, self.min_score, 1.0)) if uv_l is not None else 0.0
@@ -466,3 +510,35 @@ def estimate_pixel_noise(centers: np.ndarray, valid: np.ndarray | None = None,
     d2 = (c[2:] - 2 * c[1:-1] + c[:-2])[good].ravel()
     mad = np.median(np.abs(d2 - np.median(d2)))
     return float(np.clip(1.4826 * mad / np.sqrt(6.0), floor, ceiling))
+
+
+def estimate_point_noise(points: np.ndarray, valid: np.ndarray | None = None,
+                         floor: float = 1e-3) -> np.ndarray:
+    """Robust 3x3 noise covariance (m^2) of a 3D track from its second differences.
+
+    As `estimate_pixel_noise`, in 3D: x[t+1] - 2 x[t] + x[t-1] of a smooth path is mostly
+    noise with covariance 6 C; frames beyond the 99 % chi-square bound of a first robust
+    estimate (fast moves, jumps) are left out and C is estimated again. `points` (T, 3);
+    `valid` (T,) marks frames to use (runs are not bridged). Each eigenvalue is kept at least
+    `floor`^2 (m). Why: the filter's measurement covariance from pixel noise assumes the two
+    views' errors are independent, which overstates the depth noise of a pair that comes
+    from one 3D point tenfold (`ParticleFilter3D` `measurement_cov`)."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    ok = np.all(np.isfinite(p), axis=1)
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    good = ok[2:] & ok[1:-1] & ok[:-2]
+    if good.sum() < 10:
+        return np.eye(3) * floor ** 2
+    d2 = (p[2:] - 2 * p[1:-1] + p[:-2])[good]
+    mad = 1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    C = np.diag(np.maximum(mad, 1e-12) ** 2)
+    for _ in range(2):
+        m = np.einsum("ni,ij,nj->n", d2, np.linalg.inv(C), d2) < 11.34   # chi2(3), 99 %
+        if m.sum() < 10:
+            break
+        # the trimmed sample's covariance, corrected for the trimming (3D normal at 99 %)
+        C = np.cov(d2[m].T, bias=True) / 0.9647
+    C = C / 6.0
+    evals, evecs = np.linalg.eigh(0.5 * (C + C.T))
+    return (evecs * np.maximum(evals, floor ** 2)) @ evecs.T

@@ -64,7 +64,8 @@ from demograsp.errors import RecordingError
 from demograsp.geometry.camera import StereoCamera
 from demograsp.geometry.transforms import apply_transform
 from demograsp.tracking.emshift import EMShiftTracker, TrackState
-from demograsp.tracking.filter import ParticleFilter3D, estimate_pixel_noise, rts_smooth
+from demograsp.tracking.filter import (ParticleFilter3D, estimate_pixel_noise,
+                                        estimate_point_noise, rts_smooth)
 from demograsp.tracking.skin import find_hand
 
 
@@ -698,6 +699,7 @@ class StereoState:
     match_score: float = float("nan")     # its NCC peak
     match_left: np.ndarray | None = None  # left point paired with match_right (dense mode)
     dense_cov: np.ndarray | None = None   # (3, 3) spread of the dense hand points (left frame)
+    dense_points: int = 0                 # how many dense points the hand point came from
 
 
 class StereoHandTracker:
@@ -894,6 +896,47 @@ class StereoHandTracker:
     `tracker_kw` / `filter_kw` go to `EMShiftTracker` / `ParticleFilter3D`. The filter's
     `pixel_sigma` follows the centres' measured noise over the last `noise_window` frames
     (`estimate_pixel_noise`) unless `filter_kw` fixes it.
+    Offline filter (`track_recording` -> `filter_centres`), frames > 5 cm and filtered
+    above raw, decomposed per frame on the captured pairs (8 filter seeds): bottle3 640
+    231-235 the hand behind the bottle (segment points 840 -> 124, raw 4-6 cm as well) and
+    one right-lost frame; bottle12 640 a retreat / rest pose 4-6 cm off in the raw points
+    too (172-182, 340-351) and the reach behind the bottle (273-282, 44-164 points of 570,
+    raw 5-13 cm); the demo bottle's worst frames were the filter's own: rough centroid pairs
+    right after a re-acquisition (6 frames, raw 17-27 cm) that the smoother spread to their
+    neighbours, and depth lag in fast moves (frames 1320-1333: raw 0.3-1.6 cm, filtered 5.3)
+    because the filter's pixel-noise model gave dense pairs 3-4 cm of depth noise where
+    they have 0.3 cm; the same lag and a 2.4 cm wide cloud (seed spread 0.24 cm at rest)
+    put the demo box / book above raw. Now the filter uses the pairs' measured 3D noise
+    (`filter_centres` `measurement_noise`), takes the left view alone where a dense
+    recording gives a centroid pair, and takes the depth from its motion model where the
+    dense segment has shrunk (`occlusion_depth_scale`: below 0.6 of its running median,
+    variance along the ray x (0.6 / q)^4; ratio / power 0.6/4, 0.7/4, 0.6/8 -> calibration
+    mean 1.335 / 1.342 / 1.335 cm, 4 filter seeds, without it 1.365). Filtered RMSE / worst
+    / frames > 5 cm (raw RMSE), filter seeds 0-7, each recording tracked end to end, HEAD ->
+    now: 640 held-out box1 1.11/2.3/0 -> 1.11/2.3/0 (1.12), book4 0.71/1.7/0 -> 0.65/1.4/0
+    (0.69), bottle3 1.24/6.2/1.6 -> 1.06/3.9/0 (1.25); calibration box11 0.97 -> 0.93
+    (0.96), book13 0.59 -> 0.56 (0.58), bottle12 2.95/7.0/13.4 -> 2.82/5.6/7.6 (3.03); demo
+    bottle 1.86/11.6/22.8 -> 1.49/5.0/1.2 (1.87), box 1.08/4.0 -> 0.86/2.3 (0.95), book
+    1.31/4.7 -> 1.10/3.9/0 (1.16); 320 box1 1.00 -> 0.91 (0.94), book4 1.02 -> 0.85 (1.00),
+    bottle3 1.51/6.1/5.6 -> 1.31/5.3/3.6 (1.56), box11 1.01 -> 0.95 (1.02), book13 1.28 ->
+    1.11 (1.13), bottle12 1.76/6.1/3.4 -> 1.66/5.0/1.0 (2.00): filtered below raw on all
+    15; throughput unchanged (same run, whole tracker, loaded machine: bottle3 640 42 -> 44,
+    book4 40 -> 43 pairs/s). Without the occlusion term (measured noise and centroid pairs
+    only): bottle3 640 1.11/4.8/0.2, 320 1.38/6.1/7.6, bottle12 640 2.88/6.8/11.4, 320
+    1.78/7.1/5.9, the rest within 0.03 cm. `demograsp demo` evaluation (all tracked
+    frames, seed 0): bottle 2.19/15.1 -> 1.58/9.9, box 1.06/4.1 -> 0.86/2.2, book 1.30/5.0
+    -> 1.10/4.4 cm, 10/10 everywhere.
+    Measured and dropped, offline over 4 filter seeds (mean filtered RMSE of the 9
+    recordings at 640 + demos): the Student-t inflation of the measurement
+    (`robust_measurement`, 1.053 -> 1.050 held-out, 1.365 -> 1.386 calibration at scale 4,
+    bottle12 320 frames > 5 cm 5.8 -> 6.2); scores relative to their running median (with
+    the measured noise 1.248 -> 1.257); with the pixel model: roughening 0 / 0.02 / 0.05
+    and a Gaussian likelihood (demo book 1.26 -> 1.28 / 1.27 / 1.23 / 1.34), 3000
+    particles (1.26 -> 1.22 at twice the filter's cost); with the measured noise:
+    `score_power` 4 (1.235 -> 1.247), `accel_sigma` 8 (1.234). Left: the occluded reaches
+    (hand behind the bottle: the visible part's centre is off in 3D while the 2D centres
+    are only a few px off) and bottle12's rest pose; box1 640 at 1.11 cm is pose bias
+    (raw 1.12), which no filter setting moves.
     """
 
     def __init__(self, camera: StereoCamera, robot_T_left: np.ndarray | None = None,
@@ -1376,6 +1419,7 @@ class StereoHandTracker:
                  right: np.ndarray, reinit: bool) -> StereoState:
         gray = _LazyGray(left, right)          # converted only if a match needs it
         lost_l, lost_r = bool(st_l.lost), bool(st_r.lost)
+        pts: np.ndarray | tuple = ()
         epi = float("nan")
         if not lost_l and not lost_r:
             epi = float(epipolar_distance(self.camera, st_l.center, st_r.center, self._F)[0])
@@ -1527,7 +1571,8 @@ class StereoHandTracker:
                            True, epi, cov6, reinit, v_left,
                            None if matched is None else np.asarray(matched), mscore,
                            None if matched_l is None else np.asarray(matched_l),
-                           dcov if matched_l is not None else None)
+                           dcov if matched_l is not None else None,
+                           len(pts) if matched_l is not None else 0)
 
 
 # --------------------------------------------------------------------------- whole recordings
@@ -1550,10 +1595,13 @@ class HandTrack:
     scores_right: np.ndarray | None = None
     p_raw_robot: np.ndarray | None = None   # (N, 3) plain triangulation
     right_measured: np.ndarray | None = None  # (N, 2) right point paired with the left centre
+    #                                           (NaN: none; the filter takes the left alone)
     match_score: np.ndarray | None = None     # (N,) its NCC peak (NaN: centroid pairing)
     dense_cov: np.ndarray | None = None       # (N, 3, 3) dense hand points' spread (left frame)
     left_measured: np.ndarray | None = None   # (N, 2) left point of the pair (dense pairing:
     #                                           the projected 3D hand centre; else = lx, ly)
+    depth_scale: np.ndarray | None = None     # (N,) the filter's depth-variance factor
+    #                                           (`occlusion_depth_scale`; None: all 1)
     states_left: list = field(default_factory=list)
     states_right: list = field(default_factory=list)
     raw: bool = False
@@ -1639,6 +1687,9 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
                    lost_right: np.ndarray, fps: float, robot_T_left: np.ndarray | None = None,
                    pixel_sigma: float | str = "auto", smooth: bool = True,
                    restarts: np.ndarray | None = None, score_power: float = 8.0,
+                   measurement_noise: str = "auto", noise_scale: float = 16.0,
+                   score_reference: str = "absolute", score_window: int = 50,
+                   depth_scale: np.ndarray | None = None,
                    **filter_kw) -> tuple[np.ndarray, np.ndarray, dict]:
     """Run the 3D particle filter over recorded per-view centres (offline).
 
@@ -1662,7 +1713,32 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     1.20 -> 1.17, 320 0.98 -> 0.91, bottle12 640 3.46 -> 3.44, 320 2.09 -> 2.03, but bottle3
     640 1.97 -> 2.03 (frames > 5 cm 1.0 -> 3.8), 320 frames > 5 cm 6.0 -> 8.5, book4 320
     1.01 -> 1.04, box11 320 1.10 -> 1.13 (mean over the 12: 1.453 -> 1.448): kept at 8.
-    Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used).
+    `measurement_noise="measured"`: the triangulated pairs' 3D noise covariance is
+    measured from their second differences (`estimate_point_noise`) and scaled by
+    `noise_scale`; the filter's optimal proposal uses it (`ParticleFilter3D`
+    `measurement_cov`); "pixel": the filter's own model from `pixel_sigma` (two independent
+    views); "auto" (default): the measured one where its trace is below the pixel model's
+    (at the middle tracked frame), i.e. where the two views' errors are correlated as dense
+    pairs' are (on every studio recording and demo), else the pixel model (independent
+    centres: centroid pairing). Why (error decomposed per frame, studio 640 and the bundled
+    demos): the pixel model said 3-4 cm of depth noise where the dense pairs had 0.3 cm
+    (both views' points are projections of one 3D point), so the filter took depth from its
+    motion model:
+    its cloud was 2.4 cm wide against a Kalman filter's 0.7, its seed-to-seed spread 0.24 cm
+    at rest, and it lagged fast moves in depth (demo bottle retreat, frames 1320-1333: raw
+    0.3-1.6 cm, forward filter up to 8.6, smoothed 5.3); demo box / book ended above raw.
+    The second differences see only the frame-to-frame part of an error that is correlated
+    over frames (the segment cloud changes slowly), hence the scale: chosen on the
+    calibration recordings 11/12/13 at both sizes, mean filtered RMSE (4 filter seeds) with
+    scale 1 / 2 / 4 / 8 / 16 / 32 / 64: 1.418 / 1.412 / 1.383 / 1.378 / 1.365 / 1.364 /
+    1.388 cm (pixel model 1.430). `score_reference="running"` divides each view's score
+    by its median over the last `score_window` tracked frames (`relative_scores`): with the
+    pixel model it helped (demo bottle 1.86 -> 1.66, bottle3 640 1.33 -> 1.19; box1 640
+    1.10 -> 1.14), with the measured noise not (mean of 9 recordings 1.248 -> 1.257), so off.
+    `depth_scale` (T,) >= 1 or None: each frame's measurement variance along the viewing ray
+    is multiplied by it (`occlusion_depth_scale`; `ParticleFilter3D.update`).
+    Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used and the
+    measurement covariance).
     """
     cl = np.asarray(centers_left, float)
     cr = np.asarray(centers_right, float)
@@ -1678,7 +1754,37 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
         sigma = max(sigma, 0.5)      # sharper likelihoods starve 1500 particles
     else:
         sigma = float(pixel_sigma)
+    if measurement_noise not in ("auto", "pixel", "measured"):
+        raise ValueError(f"measurement_noise must be 'auto', 'pixel' or 'measured', not "
+                         f"{measurement_noise!r}")
+    if score_reference not in ("absolute", "running"):
+        raise ValueError(f"score_reference must be 'absolute' or 'running', not "
+                         f"{score_reference!r}")
+    sc_l = np.asarray(scores_left, float)
+    sc_r = np.asarray(scores_right, float)
+    if score_reference == "running":
+        both = ~ll & ~lr
+        sc_l = relative_scores(sc_l, both, score_window)
+        sc_r = relative_scores(sc_r, both, score_window)
     kw = {"dt": 1.0 / float(fps), "score_power": float(score_power)}
+    both = ~ll & ~lr
+    if measurement_noise != "pixel" and both.sum() >= 10:
+        pts = np.full((n, 3), np.nan)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pts[both] = camera.triangulate(cl[both], cr[both])
+        C = estimate_point_noise(pts, both) * float(noise_scale)
+        use = measurement_noise == "measured"
+        if not use:
+            # "auto": the measured noise only where it is below what the pixel model says
+            # (pairs whose views err together: dense pairing); independent centres keep it
+            j = int(np.flatnonzero(both)[np.sum(both) // 2])
+            probe = ParticleFilter3D(camera, n_particles=1)
+            _z, R_pix = probe._triangulate_cov(camera.undistort(cl[j][None], "left")[0],
+                                               camera.undistort(cr[j][None], "right")[0],
+                                               sigma ** 2, sigma ** 2)
+            use = bool(np.isfinite(np.trace(R_pix)) and np.trace(C) < np.trace(R_pix))
+        if use:
+            kw["measurement_cov"] = C
     kw.update(filter_kw)
     kw["pixel_sigma"] = sigma
     pf = ParticleFilter3D(camera, **kw)
@@ -1695,7 +1801,8 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
         if pf.initialised:
             pf.predict(coast=bool(ll[i]) != bool(lr[i]))
         est = pf.update(None if ll[i] else cl[i], None if lr[i] else cr[i],
-                        float(scores_left[i]), float(scores_right[i]))
+                        float(sc_l[i]), float(sc_r[i]),
+                        1.0 if depth_scale is None else float(depth_scale[i]))
         means[i] = np.r_[est.p_left, est.v_left]
         covs[i] = est.cov6
         conf[i] = est.confidence
@@ -1710,7 +1817,67 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
                                                    pf.accel_sigma,
                                                    velocity_tau=pf.velocity_tau)
     p_robot = apply_transform(T, means[:, :3])
-    return p_robot, conf, {"pixel_sigma": sigma, "restarts": int(breaks.sum())}
+    return p_robot, conf, {"pixel_sigma": sigma, "restarts": int(breaks.sum()),
+                           "measurement_cov": kw.get("measurement_cov")}
+
+
+def relative_scores(scores: np.ndarray, valid: np.ndarray, window: int = 50) -> np.ndarray:
+    """Each frame's tracking score over the median of the last `window` valid frames' scores
+    (capped at 1; the whole run's median while fewer than 5 are known).
+
+    Why: a view's histogram match has its own level (one camera sees the hand's side, the
+    other its back: 0.71 against 0.87 on the bundled bottle demo, frame after frame); the
+    filter's score weighting is meant for a match that drops (the trackers sliding onto the
+    bottle's cap), and an absolute score raised to the 8th power had the lower view
+    count a fifth as much all along, so the depth came from the motion model and lagged."""
+    sc = np.asarray(scores, float)
+    ok = np.asarray(valid, bool) & np.isfinite(sc)
+    out = sc.copy()
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out
+    overall = float(np.median(sc[idx]))
+    # median of the valid scores in [i - window, i) for every frame, via the sorted positions
+    pos = np.searchsorted(idx, np.arange(len(sc)))          # valid frames before frame i
+    lo = np.searchsorted(idx, np.arange(len(sc)) - int(window))
+    ref = np.full(len(sc), overall)
+    vals = sc[idx]
+    for i in np.flatnonzero(pos - lo >= 5):
+        ref[i] = np.median(vals[lo[i]:pos[i]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.minimum(sc / np.where(ref > 0, ref, 1.0), 1.0)
+    return out
+
+
+OCCLUSION_RATIO = 0.6
+OCCLUSION_POWER = 4.0
+
+
+def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = OCCLUSION_RATIO,
+                          power: float = OCCLUSION_POWER, window: int = 50) -> np.ndarray:
+    """Per-frame factor (>= 1) on the measurement's depth variance from the dense point count.
+
+    `points` (T,): how many dense points each frame's hand point came from (0 = none);
+    `valid` (T,) the frames where both views track. A frame whose count q falls below `ratio`
+    times the median of the last `window` valid frames' counts gets (ratio / q)^`power`
+    (q as that fraction), else 1. Why (studio bottle recordings, per frame): while the hand
+    reaches behind the bottle its segment shrinks (840 -> 124 points on bottle3 640) and
+    the visible part's 3D centre is off by 4-8 cm, mostly along the viewing ray, while the
+    2D centres are only a few px off; so the filter keeps the views' rays there and takes
+    the depth from its motion model. A measurement weight by point count for all three axes
+    had not helped (pixel noise model: bottle3 640 1.97 -> 1.94, book13 320 1.22 -> 1.30)."""
+    n = np.asarray(points, float)
+    ok = np.asarray(valid, bool) & (n > 0)
+    out = np.ones(len(n))
+    idx = np.flatnonzero(ok)
+    pos = np.searchsorted(idx, np.arange(len(n)))
+    lo = np.searchsorted(idx, np.arange(len(n)) - int(window))
+    vals = n[idx]
+    for i in np.flatnonzero(ok & (pos - lo >= 5)):
+        q = n[i] / np.median(vals[lo[i]:pos[i]])
+        if q < ratio:
+            out[i] = (ratio / q) ** power
+    return out
 
 
 def carry_pair_offset(centers: np.ndarray, measured: np.ndarray, lost_this: np.ndarray,
@@ -1806,6 +1973,8 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     sl = np.zeros(n)
     sr = np.zeros(n)
     restarts = np.zeros(n, bool)
+    dense_pair = np.zeros(n, bool)
+    dense_n = np.zeros(n)
     states_l: list = [None] * n
     states_r: list = [None] * n
     recent_l: deque = deque(maxlen=max(1, int(init_frames)))
@@ -1840,24 +2009,39 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                                                   or st.match_score >= tracker.min_match)
             mr[i] = st.match_right if use else st.right.center
             ml[i] = st.match_left if (use and st.match_left is not None) else st.left.center
+            dense_pair[i] = use and st.match_left is not None
+            dense_n[i] = st.dense_points if dense_pair[i] else 0
             if st.dense_cov is not None:
                 dc[i] = st.dense_cov
             if keep_states:
                 states_l[i], states_r[i] = st.left, st.right
         bar(i + 1)
     bar(None)
+    dscale = None
     if tracker.hand_point == "segment":
+        # a frame with both views tracked but no dense pair (the segment point failed, or the
+        # views were just re-acquired) would feed the filter the two tracked centres: a rough
+        # pair, 17-27 cm off on the bundled bottle demo among dense pairs within 7 cm. The
+        # filter gets its left view alone there (with the pair's offset, below; the right
+        # point NaN = not measured) and carries the depth on its motion model (demo bottle,
+        # filter seeds 0-3: 1.57/6.5/2.8 -> 1.49/4.6/0 cm RMSE / worst / frames > 5 cm; no
+        # other recording has such frames).
+        rough = ~lost_l & ~lost_r & ~dense_pair if tracker.correspondence == "dense" \
+            else np.zeros(n, bool)
         # a view tracked alone gets the point of the pair, not its own centre (measured with
         # the segment point; on the bundled bottle demo with the visible centre it was worse)
-        ml = carry_pair_offset(cl, ml, lost_l, lost_r)
+        ml = carry_pair_offset(cl, ml, lost_l, lost_r | rough)
         mr = carry_pair_offset(cr, mr, lost_r, lost_l)
+        mr[rough] = np.nan
+        # the hand partly hidden (its dense segment shrunk): depth from the motion model
+        dscale = occlusion_depth_scale(dense_n, ~lost_l & ~lost_r & dense_pair)
     if raw:
         P, conf = Praw.copy(), conf_raw
     else:
         P, conf, _info = filter_centres(rec.camera, ml, mr, sl, sr, lost_l, lost_r, rec.fps,
                                         rec.robot_T_left, pixel_sigma=pixel_sigma,
                                         smooth=smooth, restarts=restarts,
-                                        **(filter_kw or {}))
+                                        depth_scale=dscale, **(filter_kw or {}))
     off_robot = np.zeros(3)
     if palm_offset is not None and not raw:
         off_left = np.asarray(palm_offset, float).reshape(3)
@@ -1867,6 +2051,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                      confidence=conf, lost_left=lost_l, lost_right=lost_r, centers_left=cl,
                      centers_right=cr, scores_left=sl, scores_right=sr, p_raw_robot=Praw,
                      right_measured=mr, left_measured=ml, dense_cov=dc, match_score=ms,
+                     depth_scale=dscale,
                      states_left=states_l if keep_states else [],
                      states_right=states_r if keep_states else [], raw=raw)
 
