@@ -320,11 +320,8 @@ def main(argv=None) -> int:
                     models[m] = S.load_keyword_model(cached)
                     continue
                 t0 = time.perf_counter()
-                params = dict(conv_params.get(m, {}))
-                # training-set options (train_conv.DATA_KEYS) make other training segments
-                # from the same tracks; MODEL_KEYS (end_smooth, onset_pre) also go to fit
-                data_kw = {k: params.pop(k) for k in TC.DATA_KEYS if k in params}
-                params.update({k: data_kw[k] for k in TC.MODEL_KEYS if k in data_kw})
+                # training-set options make other training segments from the same tracks
+                data_kw, params = TC.split_params(conv_params.get(m, {}))
                 key = tuple(sorted(data_kw.items()))
                 if key not in XYs:   # the same training tracks as the fold's MLP
                     XYs[key] = S.make_training_set(

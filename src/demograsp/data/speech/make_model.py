@@ -97,11 +97,7 @@ def main(argv=None) -> int:
         spec = importlib.util.spec_from_file_location("train_conv", HERE / "train_conv.py")
         TC = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(TC)
-        params = json.loads(args.conv_params)
-        # training-set options (train_conv.DATA_KEYS) go to make_training_set; MODEL_KEYS
-        # (end_smooth, onset_pre: the model computes those features again) to fit as well
-        data_kw = {k: params.pop(k) for k in TC.DATA_KEYS if k in params}
-        params.update({k: data_kw[k] for k in TC.MODEL_KEYS if k in data_kw})
+        data_kw, params = TC.split_params(json.loads(args.conv_params))
         X, y = S.make_training_set(args.tracks, voices=None, clips=clips, seed=args.seed,
                                    vtlp=args.vtlp, rate_jitter=args.rate_jitter,
                                    focus_voices=focus, focus_share=args.focus_share,

@@ -47,6 +47,15 @@ DATA_KEYS = ("end_smooth", "onset_pre", "near_weight")
 MODEL_KEYS = ("end_smooth", "onset_pre")
 
 
+def split_params(params: dict) -> tuple[dict, dict]:
+    """One recipe's options as (make_training_set keywords, fit keywords): DATA_KEYS go to
+    the training set, MODEL_KEYS to fit as well (the model computes those features again)."""
+    fit_kw = dict(params)
+    data_kw = {k: fit_kw.pop(k) for k in DATA_KEYS if k in fit_kw}
+    fit_kw.update({k: data_kw[k] for k in MODEL_KEYS if k in data_kw})
+    return data_kw, fit_kw
+
+
 def _net(n_classes: int, channels, hidden: int, input_shape, n_extra: int, dropout: float):
     import torch.nn as nn
 
