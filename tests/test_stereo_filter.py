@@ -294,6 +294,17 @@ def test_measured_noise_beats_the_pixel_model_on_dense_like_pairs(cam):
         filter_centres(cam, ul, ur, ones, ones, lost, lost, FPS, measurement_noise="best")
 
 
+def _settled_at(pf: ParticleFilter3D, cam: StereoCamera, p: np.ndarray) -> np.ndarray:
+    """Start the filter at the still point p and feed it p's projections for 15 frames;
+    return its estimate (left frame)."""
+    pf.init(p, sigma=0.005)
+    ul, ur = cam.project(p[None], "left")[0], cam.project(p[None], "right")[0]
+    for _ in range(15):
+        pf.predict()
+        est = pf.update(ul, ur)
+    return est.p_left.copy()
+
+
 def test_robust_measurement_resists_one_wild_pair(cam):
     """With a sharp measured covariance the optimal proposal moves every particle toward a
     wild pair (20-30 cm off along the ray, fresh each run); the Student-t inflation keeps
@@ -306,12 +317,7 @@ def test_robust_measurement_resists_one_wild_pair(cam):
     for robust in (False, True):
         pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=int(rng.integers(1 << 30)),
                               measurement_cov=C, robust_measurement=robust)
-        pf.init(p, sigma=0.005)
-        ul, ur = cam.project(p[None], "left")[0], cam.project(p[None], "right")[0]
-        for _ in range(15):
-            pf.predict()
-            est = pf.update(ul, ur)
-        before = est.p_left.copy()
+        before = _settled_at(pf, cam, p)
         pf.predict()
         est = pf.update(cam.project(wild[None], "left")[0], cam.project(wild[None], "right")[0])
         moved[robust] = float(np.linalg.norm(est.p_left - before))
@@ -372,12 +378,7 @@ def test_depth_scale_keeps_the_ray_and_lets_the_depth_coast(cam):
             tot = 0.0
             for seed in range(3):
                 pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=seed, measurement_cov=C)
-                pf.init(p, sigma=0.005)
-                ul, ur = cam.project(p[None], "left")[0], cam.project(p[None], "right")[0]
-                for _ in range(15):
-                    pf.predict()
-                    est = pf.update(ul, ur)
-                before = est.p_left.copy()
+                before = _settled_at(pf, cam, p)
                 q = (p + jump)[None]
                 pf.predict()
                 est = pf.update(cam.project(q, "left")[0], cam.project(q, "right")[0],

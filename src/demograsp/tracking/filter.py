@@ -491,6 +491,20 @@ def rts_smooth(means: np.ndarray, covs: np.ndarray, dt: float | np.ndarray, acce
     return xs, Ps
 
 
+def _second_differences(track: np.ndarray, valid: np.ndarray | None, dim: int
+                        ) -> np.ndarray | None:
+    """x[t+1] - 2 x[t] + x[t-1] of a (T, dim) track over the frames where three finite
+    (and `valid`) frames in a row exist, (M, dim); None when fewer than 10."""
+    x = np.asarray(track, float).reshape(-1, dim)
+    ok = np.all(np.isfinite(x), axis=1)
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    good = ok[2:] & ok[1:-1] & ok[:-2]
+    if good.sum() < 10:
+        return None
+    return (x[2:] - 2 * x[1:-1] + x[:-2])[good]
+
+
 def estimate_pixel_noise(centers: np.ndarray, valid: np.ndarray | None = None,
                          floor: float = 0.3, ceiling: float = 6.0) -> float:
     """Robust std (px) of a tracked centre's frame-to-frame noise from its second differences.
@@ -500,14 +514,10 @@ def estimate_pixel_noise(centers: np.ndarray, valid: np.ndarray | None = None,
     jumps out. `centers` (T, 2); `valid` (T,) marks frames to use (runs are not bridged).
     The result is clipped to [floor, ceiling]. Used to set `pixel_sigma` offline.
     """
-    c = np.asarray(centers, float).reshape(-1, 2)
-    ok = np.all(np.isfinite(c), axis=1)
-    if valid is not None:
-        ok &= np.asarray(valid, bool)
-    good = ok[2:] & ok[1:-1] & ok[:-2]
-    if good.sum() < 10:
+    d2 = _second_differences(centers, valid, 2)
+    if d2 is None:
         return float(np.clip(2.0, floor, ceiling))
-    d2 = (c[2:] - 2 * c[1:-1] + c[:-2])[good].ravel()
+    d2 = d2.ravel()
     mad = np.median(np.abs(d2 - np.median(d2)))
     return float(np.clip(1.4826 * mad / np.sqrt(6.0), floor, ceiling))
 
@@ -523,14 +533,9 @@ def estimate_point_noise(points: np.ndarray, valid: np.ndarray | None = None,
     `floor`^2 (m). Why: the filter's measurement covariance from pixel noise assumes the two
     views' errors are independent, which overstates the depth noise of a pair that comes
     from one 3D point tenfold (`ParticleFilter3D` `measurement_cov`)."""
-    p = np.asarray(points, float).reshape(-1, 3)
-    ok = np.all(np.isfinite(p), axis=1)
-    if valid is not None:
-        ok &= np.asarray(valid, bool)
-    good = ok[2:] & ok[1:-1] & ok[:-2]
-    if good.sum() < 10:
+    d2 = _second_differences(points, valid, 3)
+    if d2 is None:
         return np.eye(3) * floor ** 2
-    d2 = (p[2:] - 2 * p[1:-1] + p[:-2])[good]
     mad = 1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
     C = np.diag(np.maximum(mad, 1e-12) ** 2)
     for _ in range(2):

@@ -1832,20 +1832,27 @@ def relative_scores(scores: np.ndarray, valid: np.ndarray, window: int = 50) -> 
     count a fifth as much all along, so the depth came from the motion model and lagged."""
     sc = np.asarray(scores, float)
     ok = np.asarray(valid, bool) & np.isfinite(sc)
-    out = sc.copy()
-    idx = np.flatnonzero(ok)
-    if idx.size == 0:
-        return out
-    overall = float(np.median(sc[idx]))
-    # median of the valid scores in [i - window, i) for every frame, via the sorted positions
-    pos = np.searchsorted(idx, np.arange(len(sc)))          # valid frames before frame i
-    lo = np.searchsorted(idx, np.arange(len(sc)) - int(window))
-    ref = np.full(len(sc), overall)
-    vals = sc[idx]
-    for i in np.flatnonzero(pos - lo >= 5):
-        ref[i] = np.median(vals[lo[i]:pos[i]])
+    if not ok.any():
+        return sc.copy()
+    ref = _trailing_median(sc, ok, window)
+    ref = np.where(np.isfinite(ref), ref, float(np.median(sc[ok])))
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = np.minimum(sc / np.where(ref > 0, ref, 1.0), 1.0)
+        return np.minimum(sc / np.where(ref > 0, ref, 1.0), 1.0)
+
+
+def _trailing_median(values: np.ndarray, valid: np.ndarray, window: int,
+                     min_count: int = 5) -> np.ndarray:
+    """(T,) per frame i the median of `values` over the `valid` frames in [i - window, i);
+    NaN where fewer than `min_count` of them."""
+    v = np.asarray(values, float)
+    idx = np.flatnonzero(np.asarray(valid, bool))
+    frames = np.arange(len(v))
+    pos = np.searchsorted(idx, frames)                 # valid frames before frame i
+    lo = np.searchsorted(idx, frames - int(window))
+    vals = v[idx]
+    out = np.full(len(v), np.nan)
+    for i in np.flatnonzero(pos - lo >= min_count):
+        out[i] = np.median(vals[lo[i]:pos[i]])
     return out
 
 
@@ -1868,15 +1875,13 @@ def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = 
     had not helped (pixel noise model: bottle3 640 1.97 -> 1.94, book13 320 1.22 -> 1.30)."""
     n = np.asarray(points, float)
     ok = np.asarray(valid, bool) & (n > 0)
+    ref = _trailing_median(n, ok, window)
+    q = np.full(len(n), np.inf)
+    use = ok & np.isfinite(ref)
+    q[use] = n[use] / ref[use]
     out = np.ones(len(n))
-    idx = np.flatnonzero(ok)
-    pos = np.searchsorted(idx, np.arange(len(n)))
-    lo = np.searchsorted(idx, np.arange(len(n)) - int(window))
-    vals = n[idx]
-    for i in np.flatnonzero(ok & (pos - lo >= 5)):
-        q = n[i] / np.median(vals[lo[i]:pos[i]])
-        if q < ratio:
-            out[i] = (ratio / q) ** power
+    low = q < ratio
+    out[low] = (ratio / q[low]) ** power
     return out
 
 
