@@ -73,7 +73,9 @@ def test_ik_reports_failure_out_of_reach(arm):
 
 def test_reachable_mask(arm):
     rng = np.random.default_rng()
-    inside = np.array([arm.fk(arm.random_q(rng))[:3, 3] for _ in range(8)])
+    # postures 0.2 rad inside the joint limits: a point reached only at a limit lies on the
+    # workspace's edge, where the IK's random restarts can miss it (Arm.reachable)
+    inside = np.array([arm.fk(arm.random_q(rng, margin=0.2))[:3, 3] for _ in range(8)])
     far = rng.uniform(-1, 1, (4, 3))
     far = far / np.linalg.norm(far, axis=1, keepdims=True) * 1.5 + [0, 0, 0.317]
     mask = reachable(np.vstack([inside, far]))

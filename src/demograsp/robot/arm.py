@@ -288,11 +288,13 @@ class Arm:
         return best
 
     def reachable(self, points: np.ndarray, approach: np.ndarray | None = None, *,
-                  tol_pos: float = 1e-3, tol_rot: float = 0.02, restarts: int = 3
+                  tol_pos: float = 1e-3, tol_rot: float = 0.02, restarts: int = 6
                   ) -> np.ndarray:
         """Which palm positions (N, 3) the arm reaches (kinematics only: joint limits, no
         collisions); with `approach` (3,) or (N, 3) the palm normal must point that way.
-        Solves in order, warm-starting from the last solution."""
+        Solves in order, warm-starting from the last solution. A point the arm reaches only
+        with a joint at its limit can be missed: of the palm positions of 3000 random postures,
+        6 restarts missed 11 (3 restarts 22), none of those drawn 0.2 rad inside the limits."""
         pts = np.asarray(points, float).reshape(-1, 3)
         appr = None
         if approach is not None:
