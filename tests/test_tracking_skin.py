@@ -163,3 +163,22 @@ def test_hand_in_blob_matches_the_box_wide_reference():
             assert r == ref[1] and np.array_equal(xs, rx) and np.array_equal(ys, ry), seed
             checked += 1
     assert checked > 50, seed
+
+
+def test_hand_from_motion_refuses_a_region_much_smaller_than_a_hand():
+    """A dense patch of motion much smaller than a hand (a fingertip moving over a wooden
+    table) is no detection; a hand-sized one is found where it is (fresh random places)."""
+    from demograsp.tracking.skin import hand_from_motion
+    rng = np.random.default_rng()
+    H, W = 240, 320
+    sig = 0.025 * H                         # hand_from_motion's smoothing sigma (6 px)
+    yy, xx = np.mgrid[0:H, 0:W]
+    for radius, found in ((4.0, False), (2.2 * sig, True)):
+        cx, cy = rng.uniform(60, W - 60), rng.uniform(60, H - 60)
+        motion = (xx - cx) ** 2 + (yy - cy) ** 2 <= radius ** 2
+        det = hand_from_motion(motion)
+        assert (det is not None) == found
+        if found:
+            assert np.hypot(*(det.center - [cx, cy])) < 1.0
+        # with the size rule off the small patch is dense enough to be taken
+        assert hand_from_motion(motion, min_size_frac=0.0) is not None

@@ -212,7 +212,8 @@ def hand_pixels_in_blob(blob: np.ndarray, hand_radii: float = 2.3, wrist_radii: 
 
 def hand_from_motion(motion: np.ndarray, frame_bgr: np.ndarray | None = None,
                      fill: bool = True, sigma_frac: float = 0.025, radius_sigmas: float = 3.0,
-                     min_density: float = 0.08, min_pixels: int = 20) -> HandDetection | None:
+                     min_density: float = 0.08, min_pixels: int = 20,
+                     min_size_frac: float = 0.6) -> HandDetection | None:
     """The hand as the densest patch of changing pixels (bool image `motion`, e.g. frame
     differences over a few frames): the peak of the motion image smoothed with a Gaussian of
     `sigma_frac` times the image's short side (about a hand's half-width at the studio's
@@ -225,7 +226,13 @@ def hand_from_motion(motion: np.ndarray, frame_bgr: np.ndarray | None = None,
     than among the still ones around -- a ring outside the disc, since the hand's own still
     palm lies inside it (the connected part sharing most moving pixels, filled to its convex
     hull when `fill`). Restricting it to the YCrCb skin box was tried: it fixed one studio
-    recording (a red bottle cap under the hand) and broke two others."""
+    recording (a red bottle cap under the hand) and broke two others.
+
+    A region much smaller than a hand (the geometric mean of its two standard deviations below
+    `min_size_frac` x the smoothing sigma) is no detection (None; the caller tries again on a
+    later frame): with the hand resting over the wooden table only a fingertip may move and
+    differ in colour from the wood, and a tracker started on a 2 px fingertip region stays
+    there (studio box17 640: 2x3 px regions 44 px from the hand, 6.1 cm RMSE)."""
     H, W = motion.shape
     sig = max(2.0, sigma_frac * min(H, W))
     m = motion.astype(np.float32)
@@ -276,5 +283,7 @@ def hand_from_motion(motion: np.ndarray, frame_bgr: np.ndarray | None = None,
     if int(hand.sum()) < min_pixels:
         return None
     center, cov = mask_moments(hand)
+    if float(np.linalg.det(cov)) ** 0.25 < min_size_frac * sig:
+        return None
     return HandDetection(center=center, cov=cov, mask=hand, score=float(dens[iy, ix]),
                          palm_radius=float(sig))
