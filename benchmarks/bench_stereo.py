@@ -14,7 +14,9 @@ recordings that are never evaluated (box 11, bottle 12, book 13), and the error 
 mask centroids triangulated (what perfect 2D centroid tracking would give). Pairings:
 centroid (the paper), match (NCC), dense (StereoSGBM over the hand region). The shipped-path
 table runs `track_recording` as the pipeline does, with the hints a studio recording carries
-now (skin initialisation, palm offset applied), filtered vs raw.
+now (skin initialisation, palm offset applied), filtered vs raw, on the held-out recordings and
+six more held-out seeds (14-19, `STUDIO_MORE`), with a count per image size of the recordings
+where tracking failed outright (> 3 cm RMSE).
 """
 
 from __future__ import annotations
@@ -186,6 +188,10 @@ STUDIO_FULL = [("box", 1, 1), ("bottle", 3, 2), ("book", 4, 2)]
 # recordings rendered only to measure calibration constants (the blob -> palm offset); never
 # evaluated (synth.studio.HAND_PALM_OFFSET_LEFT was measured on these)
 STUDIO_CALIB = [("box", 11, 2), ("bottle", 12, 2), ("book", 13, 2)]
+# more held-out seeds for the shipped path only: how often tracking fails outright (the three
+# above understated it; nothing was fitted on these)
+STUDIO_MORE = [("box", 14, 2), ("bottle", 15, 2), ("book", 16, 2), ("box", 17, 2),
+               ("bottle", 18, 2), ("book", 19, 2)]
 
 
 def studio_recordings(root: Path, quick: bool, specs: list | None = None
@@ -328,7 +334,10 @@ def bench_product(root: Path, quick: bool) -> dict:
           f"palm offset {h.get('palm_offset_left')}), skin initialisation")
     print(f"{'recording':<18} {'both%':>6} {'raw rmse':>8} {'raw max':>7} {'filt rmse':>9} "
           f"{'filt max':>8} {'pairs/s':>8} {'3-seed rmse':>11} {'max':>5} {'>5cm':>5}")
-    for name, path, _size in studio_recordings(root, quick):
+    recs = studio_recordings(root, quick)
+    if not quick:
+        recs += studio_recordings(root, quick, STUDIO_MORE)
+    for name, path, _size in recs:
         rec = Recording.open(path)
         f = rec.truth().frames
         truth = np.c_[f["x"], f["y"], f["z"]]
@@ -362,6 +371,17 @@ def bench_product(root: Path, quick: bool) -> dict:
               f"{fs['rmse_cm']:>11.2f} {fs['max_cm']:>5.1f} {fs['over_5cm']:>5.1f}")
     print("(cm, robot frame, frames where both views track; max = worst such frame; 3-seed: "
           "filtered again with filter seeds 0-2, mean)")
+    for size in sorted({s[0] for _n, _p, s in recs}):
+        rm = [out[n]["filtered_seeds"]["rmse_cm"] for n, _p, s in recs if s[0] == size]
+        summary = {"recordings": len(rm), "median_rmse_cm": float(np.median(rm)),
+                   "at_most_1cm": int(np.sum(np.array(rm) <= 1.0)),
+                   "over_1_5cm": int(np.sum(np.array(rm) > 1.5)),
+                   "over_3cm": int(np.sum(np.array(rm) > 3.0))}
+        out[f"summary_{size}"] = summary
+        print(f"{size} wide: {summary['recordings']} recordings, median filtered RMSE "
+              f"{summary['median_rmse_cm']:.2f} cm; <= 1 cm {summary['at_most_1cm']}, "
+              f"> 1.5 cm {summary['over_1_5cm']}, > 3 cm (tracking failed) "
+              f"{summary['over_3cm']}")
     return out
 
 

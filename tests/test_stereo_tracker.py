@@ -4,6 +4,7 @@ a shaded skin-coloured ball following the real DFKI hand path, ~1 m from a virtu
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -131,6 +132,60 @@ def test_occluded_view_is_lost_and_the_filter_goes_on(scene):
     assert not lost_r[-10:].any()
     assert np.sqrt(np.mean(err[-10:] ** 2)) < 0.02
 
+
+
+def test_start_refuses_two_regions_that_are_not_one_surface(scene):
+    """Two start regions on one image row (they pass the epipolar check of a rectified pair)
+    whose disparity is 15-25 px off the left region's dense disparity are refused (a random
+    frame and offset); the true pair starts, and with the check off the wrong one does too."""
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng()
+    k = int(rng.integers(0, len(frames)))
+    uv_l, uv_r = cam.project(path[k][None], "left")[0], cam.project(path[k][None], "right")[0]
+    r = cam.K1[0, 0] * RADIUS / path[k][2]
+    cov = np.eye(2) * (0.5 * r) ** 2
+    # the right region moved left: 15-25 px more disparity, a point 0.5-0.65 m away (inside
+    # the depth range; moved right it would be farther than the range allows)
+    wrong = uv_r - np.array([rng.uniform(15, 25), 0.0])
+    tr = StereoHandTracker(cam)
+    st = tr.start(frames[k][0], frames[k][1], (uv_l, cov), (wrong, cov))
+    assert not st.started and "not one surface" in tr.last_rejection
+    assert tr.start(frames[k][0], frames[k][1], (uv_l, cov), (uv_r, cov)).started
+    off = StereoHandTracker(cam, pair_disparity_tol=0)
+    assert off.start(frames[k][0], frames[k][1], (uv_l, cov), (wrong, cov)).started
+
+
+def test_regrow_restarts_a_track_held_on_part_of_the_hand(scene):
+    """Trackers started on a small part of the ball (a random frame; a 2 px ellipse inside
+    it) are restarted on the skin detection of the whole ball by `regrow`; a track of the
+    whole ball, or with the check off, is left alone."""
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng()
+    k = int(rng.integers(5, len(frames)))
+    uv_l, uv_r = cam.project(path[k][None], "left")[0], cam.project(path[k][None], "right")[0]
+    r = cam.K1[0, 0] * RADIUS / path[k][2]
+    small = np.eye(2) * 2.0 ** 2
+    recent = (list(f[0] for f in frames[k - 4:k + 1]), list(f[1] for f in frames[k - 4:k + 1]))
+    for area in (0.0, 0.003):       # the ball shows 64 cm^2, a hand about 150
+        tr = StereoHandTracker(cam, regrow_area=area)
+        st = tr.start(frames[k][0], frames[k][1], (uv_l, small), (uv_r, small))
+        assert st.started
+        new = tr.regrow(*recent, st)
+        if area == 0.0:
+            assert new is None and tr.regrows == 0
+            continue
+        assert new is not None and new.started and tr.regrows == 1
+        assert np.sqrt(np.linalg.det(new.left.cov)) > 4 * np.sqrt(np.linalg.det(st.left.cov))
+        assert np.linalg.norm(new.left.center - uv_l) < 0.3 * r
+        assert tr.regrow(*recent, new) is None          # the whole ball: nothing to do
+    # `update` does it itself, every `regrow_every` frames
+    tr = StereoHandTracker(cam, regrow_area=0.003, regrow_every=2)
+    at = [cam.project(path[k - 4][None], v)[0] for v in ("left", "right")]
+    assert tr.start(frames[k - 4][0], frames[k - 4][1], (at[0], small), (at[1], small)).started
+    for left, right in frames[k - 3:k + 1]:
+        st = tr.update(left, right)
+    assert tr.regrows == 1 and st.started and not st.lost_left
+    assert np.sqrt(np.linalg.det(st.left.cov)) > 4 * 2.0 ** 2
 
 def test_track_recording_csv_round_trip(scene, tmp_path):
     cam, path, frames, _ = scene
@@ -661,3 +716,30 @@ def test_linear_offset_hints_reach_the_tracker_and_bad_ones_are_refused(tmp_path
     with pytest.raises(RecordingError, match="palm_offset_linear.features"):
         tracking_hints({"tracking": {"palm_offset_linear": dict(model, features=["x"])}},
                        tmp_path / "r.json")
+
+
+def test_region_disparity_is_the_disparity_of_the_surface_under_the_region():
+    """A textured square in front of a textured wall (fresh random disparities, a rectified
+    pair): the region on the square measures the square's disparity, a region on the wall the
+    wall's."""
+    from demograsp.tracking.stereo import region_disparity
+    rng = np.random.default_rng()
+    W, H = 320, 240
+    d_wall, d_square = int(rng.integers(14, 22)), int(rng.integers(30, 45))
+    tex = lambda h, w: cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32),
+                                        (0, 0), 1.0)
+    wall = tex(H, W + d_wall)
+    left = wall[:, :W].copy()            # a wall point u is at x = u left, u - d right
+    right = wall[:, d_wall:].copy()
+    x0, y0, s = int(rng.integers(140, 200)), int(rng.integers(70, 120)), 60
+    sq = tex(s, s)
+    left[y0:y0 + s, x0:x0 + s] = sq
+    right[y0:y0 + s, x0 - d_square:x0 - d_square + s] = sq
+    left, right = (np.clip(a, 0, 255).astype(np.uint8) for a in (left, right))
+    cov = np.eye(2) * 8.0 ** 2
+    on_square = region_disparity(left, right, np.array([x0 + s / 2, y0 + s / 2]), cov, (10, 60))
+    on_wall = region_disparity(left, right, np.array([285.0, 38.0]), cov, (10, 60))
+    # a region too near the left edge for the search has no disparity
+    assert np.isnan(region_disparity(left, right, np.array([30.0, 38.0]), cov, (10, 60)))
+    assert abs(on_square - d_square) < 1.0
+    assert abs(on_wall - d_wall) < 1.0

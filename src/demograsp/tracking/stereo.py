@@ -6,7 +6,9 @@ correspondence. SPEC §3: one 3D point per frame in metres in the robot frame, w
 
 - `StereoHandTracker`: skin initialisation (`skin.find_hand`) in both views, accepted only when
   the two detections are epipolar-consistent (the right centre near the epipolar line of the
-  left one, triangulating within a plausible depth range); two `EMShiftTracker`s; a view whose
+  left one, triangulating within a plausible depth range) and, in a rectified pair, one
+  surface (their disparity that of the dense stereo under the left one, `region_disparity`);
+  two `EMShiftTracker`s; a view whose
   centre breaks the epipolar or depth check while the other tracks is treated as lost (it has
   jumped to the face or to clutter) and, after a couple of frames, re-seeded by searching the
   good view's hand region along the epipolar line (`match_region`, `epipolar_box`);
@@ -650,6 +652,42 @@ def _near_hand_3d(mask_l: np.ndarray, mask_r: np.ndarray, left_bgr: np.ndarray,
     return out_l, (out_r if out_r.sum() >= 0.3 * max(int(mr.sum()), 1) else mr)
 
 
+def region_disparity(left_gray: np.ndarray, right_gray: np.ndarray, center: np.ndarray,
+                     cov: np.ndarray, disparities: tuple[float, float],
+                     n_sigma: float = 2.0) -> float:
+    """Median dense disparity (px; StereoSGBM, a rectified pair) of the left image's ellipse
+    (`center`, `cov`, to `n_sigma`), searched over `disparities` (lo, hi px); NaN with fewer
+    than 20 matched pixels or no room to search (the left image edge). It tells whether two
+    tracked regions are the same surface: their centres' disparity (left x - right x) must
+    agree with it. Keep the range narrow: a wide one leaves less of the region a full search
+    (pixels nearer the left edge than the largest disparity have none) and gives the matcher
+    more to confuse on a smooth hand (the real STB pair: 94 px over 32-496; 150 px -- the
+    centres' own, 4 mm from the true depth -- over 99-329 and over 104-200)."""
+    H, W = left_gray.shape[:2]
+    lo = max(int(np.floor(disparities[0])), 0)
+    num = 16 * max(1, int(np.ceil((float(disparities[1]) - lo) / 16.0)))
+    c = np.asarray(center, float)
+    sd = n_sigma * np.sqrt(np.maximum(np.diag(np.asarray(cov, float)), 1.0))
+    x0, y0 = int(max(c[0] - sd[0], 0)), int(max(c[1] - sd[1], 0))
+    x1, y1 = int(min(c[0] + sd[0] + 1, W)), int(min(c[1] + sd[1] + 1, H))
+    block = 5 if W >= 480 else 3
+    # every pixel of the region needs the whole search to its left (OpenCV leaves the first
+    # lo + num columns of its strip without a disparity)
+    x0 = max(x0, lo + num)
+    if x1 - x0 < block or y1 - y0 < block:
+        return float("nan")
+    xa = x0 - lo - num
+    disp = _sgbm_disparity(left_gray, right_gray, (y0, y1), (xa, x1), lo, num, block,
+                           "sgbm")[:, x0 - xa:]
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    inv = np.linalg.inv(np.asarray(cov, float) + 1e-9 * np.eye(2))
+    dx, dy = xx - c[0], yy - c[1]
+    inside = inv[0, 0] * dx * dx + 2 * inv[0, 1] * dx * dy + inv[1, 1] * dy * dy \
+        <= n_sigma ** 2
+    d = disp[inside & (disp > lo + 0.5)]
+    return float(np.median(d)) if d.size >= 20 else float("nan")
+
+
 class _LazyGray:
     """The two frames in grey, converted on first use."""
 
@@ -937,6 +975,31 @@ class StereoHandTracker:
     (hand behind the bottle: the visible part's centre is off in 3D while the 2D centres
     are only a few px off) and bottle12's rest pose; box1 640 at 1.11 cm is pose bias
     (raw 1.12), which no filter setting moves.
+
+    `pair_disparity_tol` (px at 640 wide; 0 = off): a skin initialisation's two detections,
+    and each pair a re-acquisition considers, must see one surface -- their centres'
+    disparity within this of the left region's dense disparity (`_same_surface`); a rectified
+    pair's epipolar check cannot tell two things at one height apart. On six further studio
+    recordings (seeds 14-19) the trackers failed outright on four (of 12 at both sizes); with
+    the size rule of `skin.hand_from_motion` (a fingertip-sized start region refused), this
+    check and `regrow` (a track that never grew to a hand's size restarts on a hand-sized
+    detection), filtered RMSE (frames > 5 cm), filter seed 0: 640 box17 6.12 (59) -> 1.25
+    (0), bottle18 8.90 (36) -> 4.28 (17); 320 book16 4.26 (100) -> 1.60 (0), box17 5.76 (203)
+    -> 3.36 (58), bottle18 3.73 (14) -> 1.91 (0); demo bottle 1.49 -> 1.41; the other 21
+    recordings unchanged. Good pairs are -9..+3 px from the dense disparity at 640,
+    bottle18's wrong re-initialisation 35-47 px. Left: 320 box17's first 60 frames (at rest
+    only the fingers over the wood are found and tracked until the reach) and bottle18 640's
+    reach behind the bottle (a view re-seeded with a new model slides onto the skin-hued
+    table beside it, both views follow). Measured and
+    dropped (same recordings): re-seeding with the existing model (bottle18 640 1.33, but
+    box1 320 0.90 -> 6.31, bottle18 320 3.73 -> 5.78, book13 640 0.55 -> 0.98; with a new model
+    where relocation fails: box1 320 1.04, bottle18 320 7.45); growing a partial start mask
+    to the skin pixels above the table in 3D (box17 320 -> 2.2: the smooth palm has no
+    disparity, the wood between the fingers has the fingers'); refusing detections under
+    40-70 cm^2 at their depth (box17 320 1.7 at 70, but box1 320 0.90 -> 1.4: its first
+    detections are as small); sampling the start ring at a hand's size (box17 320 5.76 ->
+    4.5-5.3); the fraction of a region's dense points on the table plane as a table test
+    (good 0.10-0.30, wrong 0.06-0.61).
     """
 
     def __init__(self, camera: StereoCamera, robot_T_left: np.ndarray | None = None,
@@ -960,7 +1023,9 @@ class StereoHandTracker:
                  hand_offset_linear: dict | None = None, rescue: bool = True,
                  rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
                  last_gate: bool = True, depth_model: bool = False,
-                 depth_model_table: float = 0.0) -> None:
+                 depth_model_table: float = 0.0, pair_disparity_tol: float = 12.0,
+                 regrow_area: float = 0.008, regrow_every: int = 5,
+                 regrow_near: float = 0.15) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -972,6 +1037,12 @@ class StereoHandTracker:
         self.last_gate = bool(last_gate)
         self.depth_model = bool(depth_model)
         self.depth_model_table = float(depth_model_table)
+        self.pair_disparity_tol = float(pair_disparity_tol)
+        self.regrow_area, self.regrow_near = float(regrow_area), float(regrow_near)
+        self.regrow_every = int(regrow_every)
+        self.regrows, self._updates = 0, 0
+        self._hand_sized = False
+        self._frames: tuple[deque, deque] = (deque(maxlen=5), deque(maxlen=5))
         self._jumped = [False, False]
         self._score_hist = (deque(maxlen=50), deque(maxlen=50))
         self.rescues = 0
@@ -1055,7 +1126,7 @@ class StereoHandTracker:
         epipolar-consistent; otherwise returns a not-started state (`last_rejection` says
         why) and the caller tries again on a later frame. `init_left` / `init_right`
         ((centre, cov) ellipses, e.g. a user's selection) replace skin detection in that
-        view; the epipolar check still applies."""
+        view; the epipolar and surface checks still apply."""
         lefts = [left] if isinstance(left, np.ndarray) else list(left)
         rights = [right] if isinstance(right, np.ndarray) else list(right)
         det_l = _Given(*init_left) if init_left is not None else find_hand(lefts)
@@ -1088,6 +1159,16 @@ class StereoHandTracker:
         if not ok:
             self.last_rejection = why
             return self._not_started()
+        if not self._same_surface(_LazyGray(lefts[-1], rights[-1]), det_l.center, det_l.cov,
+                                  det_r.center):
+            self.last_rejection = "the two detections are not one surface (disparity)"
+            return self._not_started()
+        return self._start_from(det_l, det_r, lefts, rights)
+
+    def _start_from(self, det_l, det_r, lefts: list[np.ndarray], rights: list[np.ndarray]
+                    ) -> StereoState:
+        """New trackers (new models) on two checked detections."""
+        self._hand_sized = False
         self.left_tracker = EMShiftTracker(self.features, **self.tracker_kw)
         self.right_tracker = EMShiftTracker(self.features, **self.tracker_kw)
         mask_l, mask_r = det_l.mask, det_r.mask
@@ -1117,6 +1198,53 @@ class StereoHandTracker:
         self.last_rejection = ""
         return self._combine(st_l, st_r, lefts[-1], rights[-1], reinit=True)
 
+    def regrow(self, left: np.ndarray | list[np.ndarray], right: np.ndarray | list[np.ndarray],
+               state: StereoState) -> StereoState | None:
+        """Restart on a fresh skin detection while the track has never been a hand's size
+        (both views tracked; since the trackers started, the left ellipse's 2-sigma area at
+        the tracked depth has stayed under `regrow_area` m^2 -- a whole hand's is 110-150
+        cm^2) and the detection is (at least twice the region and 1.75 x `regrow_area`), near
+        the tracked point (`regrow_near` m) and passes the start checks. `update` calls it
+        every `regrow_every` frames with the last 5. Returns the new state, or None (nothing
+        changed). `left` / `right`: recent frames, as for `start`. Why: a tracker started on
+        part of the hand (the fingers, which move at rest over a wooden table) learns the rest
+        of the hand as background and stays on the part for the whole recording (studio
+        box17 320, 5.8 cm RMSE); once the hand moves, the detection holds all of it. Only
+        while never hand-sized: later the region shrinks when the hand goes behind an object,
+        and a detection then may be the object (with any track that shrank below 50-60 cm^2:
+        bottle12 640 2.84 -> 3.3-3.6, bottle15 320 1.56 -> 3.55 cm)."""
+        if not self.started or state.lost_left or state.lost_right or state.left is None:
+            return None
+        p = np.asarray(state.p_left, float)
+        if not (np.all(np.isfinite(p)) and p[2] > 0):
+            return None
+        K = self.camera.K1
+        scale = p[2] * p[2] / (float(K[0, 0]) * float(K[1, 1]))
+        area = 4.0 * np.pi * float(np.sqrt(max(np.linalg.det(state.left.cov), 0.0))) * scale
+        if area >= self.regrow_area:
+            self._hand_sized = True
+        if self._hand_sized:
+            return None
+        lefts = [left] if isinstance(left, np.ndarray) else list(left)
+        rights = [right] if isinstance(right, np.ndarray) else list(right)
+        det_l, det_r = find_hand(lefts), find_hand(rights)
+        if det_l is None or det_r is None:
+            return None
+        ok, _why, _epi = self._consistent(det_l.center, det_r.center,
+                                          self._tolerance(det_l.cov, det_r.cov))
+        if not ok or not self._same_surface(_LazyGray(lefts[-1], rights[-1]), det_l.center,
+                                            det_l.cov, det_r.center):
+            return None
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = self.camera.triangulate(det_l.center[None], det_r.center[None])[0]
+        if not np.all(np.isfinite(q)) or np.linalg.norm(q - p) > self.regrow_near:
+            return None
+        det_area = float(det_l.mask.sum()) * scale if det_l.mask is not None else 0.0
+        if det_area < max(2.0 * area, 1.75 * self.regrow_area):
+            return None
+        self.regrows += 1
+        return self._start_from(det_l, det_r, lefts, rights)
+
     def _set_background(self, left: np.ndarray, st: TrackState) -> None:
         """Keep the left start frame as the scene's background for `background_gain`; the
         hand's own pixels there (its ellipse to 3 sigma, doubled) are not background."""
@@ -1131,6 +1259,29 @@ class StereoHandTracker:
         x1, y1 = int(min(c[0] + sd[0] + 1, W)), int(min(c[1] + sd[1] + 1, H))
         known[y0:y1, x0:x1] = False
         self._bg, self._bg_known = g, known
+
+    def _same_surface(self, gray: "_LazyGray", c_l: np.ndarray, cov_l: np.ndarray,
+                      c_r: np.ndarray) -> bool:
+        """Do a left region and a right centre see one surface? Their disparity (left x -
+        right x) must lie within `pair_disparity_tol` px (at 640 wide) of the left region's
+        dense disparity (`region_disparity`, searched within 4 tolerances of their disparity);
+        True when it cannot be told (not rectified, the check off, too few matched pixels).
+        Why: epipolar lines of a rectified pair are rows, so
+        two regions on different things at one height pass the epipolar check; on the studio
+        bottle18 640 a skin re-initialisation paired the fingers in front of the bottle (left)
+        with the hand beside it (right): 35 px of disparity too many, 30 cm off in 3D."""
+        if self.pair_disparity_tol <= 0 or not is_rectified(self.camera):
+            return True
+        tol = self.pair_disparity_tol * gray[0].shape[1] / 640.0
+        pair = float(c_l[0]) - float(c_r[0])
+        fb = float(self.camera.K1[0, 0]) * float(np.linalg.norm(self.camera.T))
+        # searched: 4 tolerances either side of the pair's own disparity, in the depth range
+        lo = max(pair - 4 * tol, fb / self.depth_range[1])
+        hi = min(pair + 4 * tol, fb / self.depth_range[0])
+        if hi <= lo:
+            return True
+        d = region_disparity(gray[0], gray[1], c_l, cov_l, (lo, hi))
+        return not np.isfinite(d) or abs(pair - d) <= tol
 
     def _tolerance(self, cov_l: np.ndarray, cov_r: np.ndarray) -> float:
         """Epipolar tolerance (px) for two ellipses: fixed, or relative to their size."""
@@ -1249,11 +1400,12 @@ class StereoHandTracker:
                 if st.score >= self.reacquire_min:
                     seeds[v].append(st)
         best, best_score = None, -np.inf
+        gray = _LazyGray(left, right)
         for a in seeds[0]:
             for b in seeds[1]:
                 ok, _why, _epi = self._consistent(a.center, b.center,
                                                   self._tolerance(a.cov, b.cov))
-                if not ok:
+                if not ok or not self._same_surface(gray, a.center, a.cov, b.center):
                     continue
                 p = self.camera.triangulate(a.center[None], b.center[None])[0]
                 sc = a.score + b.score
@@ -1282,6 +1434,14 @@ class StereoHandTracker:
         out = self._combine(st_l, st_r, left, right, reinit=False)
         if self.workspace is not None and self.static_frames > 0 and self.started:
             self._check_static(left, right, out)
+        if self.regrow_area > 0 and self.regrow_every > 0:
+            self._frames[0].append(left)
+            self._frames[1].append(right)
+            self._updates += 1
+            if self._updates % self.regrow_every == 0:
+                new = self.regrow(list(self._frames[0]), list(self._frames[1]), out)
+                if new is not None:
+                    return new
         return out
 
     def _rescue(self, view: int, tracker: EMShiftTracker, frame: np.ndarray,
@@ -2003,7 +2163,9 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                 st = tracker.start(list(recent_l), list(recent_r))
             restarts[i] = st.started
         else:
+            regrows = tracker.regrows
             st = tracker.update(left, right)
+            restarts[i] = tracker.regrows != regrows     # new trackers: the filter restarts
         if st.started:
             Praw[i], conf_raw[i] = st.p_raw_robot, st.confidence
             lost_l[i], lost_r[i] = st.lost_left, st.lost_right
