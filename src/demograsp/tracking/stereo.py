@@ -999,7 +999,10 @@ class StereoHandTracker:
     40-70 cm^2 at their depth (box17 320 1.7 at 70, but box1 320 0.90 -> 1.4: its first
     detections are as small); sampling the start ring at a hand's size (box17 320 5.76 ->
     4.5-5.3); the fraction of a region's dense points on the table plane as a table test
-    (good 0.10-0.30, wrong 0.06-0.61).
+    (good 0.10-0.30, wrong 0.06-0.61); the one-surface check on the tracked pair every 1 / 3
+    frames, the disagreeing view dropped (bottle18 640 4.28 -> 4.22 / 2.78, but box1 320
+    0.90 -> 2.31 / 3.61, bottle3 320 1.36 -> 1.26 / 2.84, bottle12 640 2.84 -> 5.79 / 2.86,
+    demo bottle 1.41 -> 1.85 / 1.42).
     """
 
     def __init__(self, camera: StereoCamera, robot_T_left: np.ndarray | None = None,
