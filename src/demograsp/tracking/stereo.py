@@ -1157,16 +1157,23 @@ class StereoHandTracker:
             self.last_rejection = "no skin blob in " + " and ".join(
                 v for v, d in (("left", det_l), ("right", det_r)) if d is None)
             return self._not_started()
-        ok, why, epi = self._consistent(det_l.center, det_r.center,
-                                        self._tolerance(det_l.cov, det_r.cov))
-        if not ok:
+        why = self._pair_rejection(det_l, det_r, lefts[-1], rights[-1])
+        if why:
             self.last_rejection = why
             return self._not_started()
-        if not self._same_surface(_LazyGray(lefts[-1], rights[-1]), det_l.center, det_l.cov,
-                                  det_r.center):
-            self.last_rejection = "the two detections are not one surface (disparity)"
-            return self._not_started()
         return self._start_from(det_l, det_r, lefts, rights)
+
+    def _pair_rejection(self, det_l, det_r, left: np.ndarray, right: np.ndarray) -> str:
+        """Why two start detections cannot be one hand ("" when they can): the epipolar,
+        depth and workspace checks (`_consistent`), then the one-surface check."""
+        ok, why, _epi = self._consistent(det_l.center, det_r.center,
+                                         self._tolerance(det_l.cov, det_r.cov))
+        if not ok:
+            return why
+        if not self._same_surface(_LazyGray(left, right), det_l.center, det_l.cov,
+                                  det_r.center):
+            return "the two detections are not one surface (disparity)"
+        return ""
 
     def _start_from(self, det_l, det_r, lefts: list[np.ndarray], rights: list[np.ndarray]
                     ) -> StereoState:
@@ -1206,8 +1213,8 @@ class StereoHandTracker:
         """Restart on a fresh skin detection while the track has never been a hand's size
         (both views tracked; since the trackers started, the left ellipse's 2-sigma area at
         the tracked depth has stayed under `regrow_area` m^2 -- a whole hand's is 110-150
-        cm^2) and the detection is (at least twice the region and 1.75 x `regrow_area`), near
-        the tracked point (`regrow_near` m) and passes the start checks. `update` calls it
+        cm^2) and a fresh detection is a hand's size (at least twice the region and 1.75 x
+        `regrow_area`), near the tracked point (`regrow_near` m) and passes the start checks. `update` calls it
         every `regrow_every` frames with the last 5. Returns the new state, or None (nothing
         changed). `left` / `right`: recent frames, as for `start`. Why: a tracker started on
         part of the hand (the fingers, which move at rest over a wooden table) learns the rest
@@ -1231,12 +1238,8 @@ class StereoHandTracker:
         lefts = [left] if isinstance(left, np.ndarray) else list(left)
         rights = [right] if isinstance(right, np.ndarray) else list(right)
         det_l, det_r = find_hand(lefts), find_hand(rights)
-        if det_l is None or det_r is None:
-            return None
-        ok, _why, _epi = self._consistent(det_l.center, det_r.center,
-                                          self._tolerance(det_l.cov, det_r.cov))
-        if not ok or not self._same_surface(_LazyGray(lefts[-1], rights[-1]), det_l.center,
-                                            det_l.cov, det_r.center):
+        if det_l is None or det_r is None or self._pair_rejection(det_l, det_r, lefts[-1],
+                                                                   rights[-1]):
             return None
         with np.errstate(divide="ignore", invalid="ignore"):
             q = self.camera.triangulate(det_l.center[None], det_r.center[None])[0]
