@@ -1002,7 +1002,10 @@ class StereoHandTracker:
     (good 0.10-0.30, wrong 0.06-0.61); the one-surface check on the tracked pair every 1 / 3
     frames, the disagreeing view dropped (bottle18 640 4.28 -> 4.22 / 2.78, but box1 320
     0.90 -> 2.31 / 3.61, bottle3 320 1.36 -> 1.26 / 2.84, bottle12 640 2.84 -> 5.79 / 2.86,
-    demo bottle 1.41 -> 1.85 / 1.42).
+    demo bottle 1.41 -> 1.85 / 1.42); re-seeding only from a good view scoring at least
+    0.70 / 0.75 / 0.78 / 0.80 (bottle18 640 4.28 -> 4.28 / 1.68 / 1.41 / 1.34, but bottle12
+    640 2.84 -> 5.55 / 2.89 / 3.27 / 3.27 and bottle12 320 1.68 -> 1.68 / 1.68 / 1.96 / 2.04:
+    no threshold is safe, 0.75 only by luck of these recordings).
     """
 
     def __init__(self, camera: StereoCamera, robot_T_left: np.ndarray | None = None,
