@@ -187,6 +187,31 @@ def test_regrow_restarts_a_track_held_on_part_of_the_hand(scene):
     assert tr.regrows == 1 and st.started and not st.lost_left
     assert np.sqrt(np.linalg.det(st.left.cov)) > 4 * 2.0 ** 2
 
+
+def test_track_back_follows_the_frames_before_a_restart_backwards(scene):
+    """`_track_back` (after a regrow, `track_recording` tracks the frames since the start
+    again, newest first, with the new trackers): from a start on the whole ball at a random
+    frame, the 10 frames before it are tracked backwards to within a few px of the ball."""
+    from collections import deque
+
+    from demograsp.tracking.stereo import _track_back
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng()
+    k = int(rng.integers(12, len(frames)))
+    ell = lambda j, v: (cam.project(path[j][None], v)[0],                    # noqa: E731
+                        np.eye(2) * (0.5 * cam.K1[0, 0] * RADIUS / path[j][2]) ** 2)
+    tr = StereoHandTracker(cam)
+    assert tr.start(frames[k][0], frames[k][1], ell(k, "left"), ell(k, "right")).started
+    got, c0 = {}, tr.left_tracker.state_.center.copy()
+    before = deque((j, *frames[j]) for j in range(k - 10, k))
+    first = _track_back(tr, before, lambda j, st: got.__setitem__(j, st))
+    assert first == k - 10 and sorted(got) == list(range(k - 10, k))
+    for j, st in got.items():
+        assert np.linalg.norm(st.left.center - ell(j, "left")[0]) < 3.0
+        assert np.linalg.norm(st.right.center - ell(j, "right")[0]) < 3.0
+    assert np.array_equal(tr.left_tracker.state_.center, c0)    # the original is untouched
+    assert _track_back(tr, deque(), lambda j, st: None) == 0
+
 def test_track_recording_csv_round_trip(scene, tmp_path):
     cam, path, frames, _ = scene
     robot_T_left = make_transform(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float),

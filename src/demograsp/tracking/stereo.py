@@ -985,12 +985,12 @@ class StereoHandTracker:
     check and `regrow` (a track that never grew to a hand's size restarts on a hand-sized
     detection), filtered RMSE (frames > 5 cm), filter seed 0: 640 box17 6.12 (59) -> 1.25
     (0), bottle18 8.90 (36) -> 4.28 (17); 320 book16 4.26 (100) -> 1.60 (0), box17 5.76 (203)
-    -> 3.36 (58), bottle18 3.73 (14) -> 1.91 (0); demo bottle 1.49 -> 1.41; the other 21
-    recordings unchanged. Good pairs are -9..+3 px from the dense disparity at 640,
-    bottle18's wrong re-initialisation 35-47 px. Left: 320 box17's first 60 frames (at rest
-    only the fingers over the wood are found and tracked until the reach) and bottle18 640's
-    reach behind the bottle (a view re-seeded with a new model slides onto the skin-hued
-    table beside it, both views follow). Measured and
+    -> 3.36 (58) -> 1.60 (0) with `track_recording`'s backward re-tracking of the frames
+    before a regrow, bottle18 3.73 (14) -> 1.91 (0) -> 1.79 (0); demo bottle 1.49 -> 1.41;
+    the other 21 recordings unchanged. Good pairs are -9..+3 px from the dense disparity at
+    640, bottle18's wrong re-initialisation 35-47 px. Left: bottle18 640's reach behind the
+    bottle (a view re-seeded with a new model slides onto the skin-hued table beside it,
+    both views follow). Measured and
     dropped (same recordings): re-seeding with the existing model (bottle18 640 1.33, but
     box1 320 0.90 -> 6.31, bottle18 320 3.73 -> 5.78, book13 640 0.55 -> 0.98; with a new model
     where relocation fails: box1 320 1.04, bottle18 320 7.45); growing a partial start mask
@@ -2085,7 +2085,8 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                     init_frames: int = 5, max_frames: int | None = None,
                     pixel_sigma: float | str = "auto", filter_kw: dict | None = None,
                     init: str = "skin", workspace: tuple | str | None = "auto",
-                    palm_offset: np.ndarray | str | None = "auto", **kw) -> HandTrack:
+                    palm_offset: np.ndarray | str | None = "auto", back_frames: int = 75,
+                    **kw) -> HandTrack:
     """Track the hand through a recording folder (Recording.open) -> HandTrack.
 
     Both views are tracked first (two EM-shift trackers, skin initialisation with the epipolar
@@ -2106,6 +2107,12 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     dense-stereo points, the studio's choice), `match_search`, `init_wait_frames`, `hand_point`
     ("segment": the whole hand segment's 3D centre, `segment_hand_point`, the studio's
     choice) and `table_z_robot` (-> `table_z`).
+    `back_frames`: when the trackers regrow (`StereoHandTracker.regrow`: a track that never
+    reached a hand's size restarts on the whole hand), up to this many frames since the start
+    are tracked again backwards, newest first, with the new trackers (`_track_back`; the
+    frames are kept in memory only until the track is hand-sized: 75 pairs are 35 MB at
+    320x240, 140 MB at 640x480; 0 = off). Studio box17 320: 3.36 cm, 58 frames > 5 cm (the
+    first 60 frames tracked on the fingers) -> 1.60 cm, none.
     Other keywords go to `StereoHandTracker`. The filter is fed `left_measured` /
     `right_measured` (the pair actually used; the tracked centres lx, ly / rx, ry stay in
     the CSV as they were).
@@ -2153,6 +2160,24 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     states_r: list = [None] * n
     recent_l: deque = deque(maxlen=max(1, int(init_frames)))
     recent_r: deque = deque(maxlen=max(1, int(init_frames)))
+    back: deque = deque(maxlen=max(1, int(back_frames)))   # frames of a not yet hand-sized track
+
+    def record(i: int, st: StereoState) -> None:
+        Praw[i], conf_raw[i] = st.p_raw_robot, st.confidence
+        lost_l[i], lost_r[i] = st.lost_left, st.lost_right
+        cl[i], cr[i] = st.left.center, st.right.center
+        sl[i], sr[i] = st.left.score, st.right.score
+        ms[i] = st.match_score
+        use = st.match_right is not None and (st.match_left is not None
+                                              or st.match_score >= tracker.min_match)
+        mr[i] = st.match_right if use else st.right.center
+        ml[i] = st.match_left if (use and st.match_left is not None) else st.left.center
+        dense_pair[i] = use and st.match_left is not None
+        dense_n[i] = st.dense_points if dense_pair[i] else 0
+        dc[i] = st.dense_cov if st.dense_cov is not None else np.nan
+        if keep_states:
+            states_l[i], states_r[i] = st.left, st.right
+
     bar = _progress(n, progress, str(path))
     for i, _t, left, right in rec.frames():
         if i >= n:
@@ -2174,23 +2199,19 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
         else:
             regrows = tracker.regrows
             st = tracker.update(left, right)
-            restarts[i] = tracker.regrows != regrows     # new trackers: the filter restarts
+            if tracker.regrows != regrows:
+                # new trackers on the whole hand: the frames since the start were tracked on
+                # part of it; track them again backwards from here with the new trackers
+                first = _track_back(tracker, back, record) if back_frames > 0 else i
+                restarts[first] = True                   # the filter restarts there
+                back.clear()
         if st.started:
-            Praw[i], conf_raw[i] = st.p_raw_robot, st.confidence
-            lost_l[i], lost_r[i] = st.lost_left, st.lost_right
-            cl[i], cr[i] = st.left.center, st.right.center
-            sl[i], sr[i] = st.left.score, st.right.score
-            ms[i] = st.match_score
-            use = st.match_right is not None and (st.match_left is not None
-                                                  or st.match_score >= tracker.min_match)
-            mr[i] = st.match_right if use else st.right.center
-            ml[i] = st.match_left if (use and st.match_left is not None) else st.left.center
-            dense_pair[i] = use and st.match_left is not None
-            dense_n[i] = st.dense_points if dense_pair[i] else 0
-            if st.dense_cov is not None:
-                dc[i] = st.dense_cov
-            if keep_states:
-                states_l[i], states_r[i] = st.left, st.right
+            record(i, st)
+        if back_frames > 0 and tracker.started and tracker.regrow_area > 0 \
+                and not tracker._hand_sized:
+            back.append((i, left, right))
+        elif back:
+            back.clear()
         bar(i + 1)
     bar(None)
     dscale = None
@@ -2230,6 +2251,24 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                      depth_scale=dscale,
                      states_left=states_l if keep_states else [],
                      states_right=states_r if keep_states else [], raw=raw)
+
+
+def _track_back(tracker: "StereoHandTracker", frames: deque, record) -> int:
+    """Track `frames` ((index, left, right), oldest first) backwards, newest first, with a
+    copy of `tracker` just restarted after them, `record`ing each state; stops where both views
+    are lost. Returns the oldest index re-tracked (the frame after the newest when none)."""
+    import copy
+
+    bt = copy.deepcopy(tracker)
+    bt.regrow_area = 0.0                 # this copy only follows the new models back
+    first = frames[-1][0] + 1 if frames else 0
+    for j, left, right in reversed(frames):
+        st = bt.update(left, right)
+        if not bt.started or (st.lost_left and st.lost_right):
+            break
+        record(j, st)
+        first = j
+    return first
 
 
 def hint_tracker_kwargs(hints: dict) -> dict:
