@@ -2196,6 +2196,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             else:
                 st = tracker.start(list(recent_l), list(recent_r))
             restarts[i] = st.started
+            back.clear()                # a new track: nothing before it to track again
         else:
             regrows = tracker.regrows
             st = tracker.update(left, right)
