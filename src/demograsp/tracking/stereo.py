@@ -2203,7 +2203,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             if tracker.regrows != regrows:
                 # new trackers on the whole hand: the frames since the start were tracked on
                 # part of it; track them again backwards from here with the new trackers
-                first = _track_back(tracker, back, record) if back_frames > 0 else i
+                first = _track_back(tracker, back, record) if back else i
                 restarts[first] = True                   # the filter restarts there
                 back.clear()
         if st.started:
