@@ -24,7 +24,11 @@ raised a false alarm; the per-voice lines count each voice's misses and false al
 Methods named `conv*` train the convolutional network (`speech.ConvKeywordClassifier`) of
 each fold on the SAME training tracks as the fold's MLP, through the PyTorch environment
 (`data/speech/train_conv.py` as a subprocess, options per method from `--conv-params`);
-a suffix `-tNN` evaluates a model at threshold NN / 100 (`classifier-t50`, `conv-t40`).
+a suffix `-tNN` evaluates a model at threshold NN / 100 (`classifier-t50`, `conv-t40`), a
+suffix `+gP` (`conv+g2`, `conv+g2f0.2`) the same model under the start/stop grammar
+(`speech.decode_grammar`, penalty P nats, floor after `f`). `--inside P` also puts a
+distractor word inside a share P of the demonstrations (between start and stop), where the
+grammar cannot tell a false keyword by its place alone.
 Training-set options in a method's conv params (`train_conv.DATA_KEYS`: `end_smooth`, the
 end window's front-end smoothing, and `onset_pre`, the first window's lead-in, which the model
 carries too; `near_weight`, how often the near-miss distractors are drawn) build that
@@ -94,8 +98,12 @@ def train_voices_for(test_voices, all_voices) -> list[str]:
     return sorted(v for v in all_voices if not voice_tags(v) & banned)
 
 
-def make_track(rng: np.random.Generator, words: list[str], snr_db, library, voices):
-    """One 60 s track: events (onset, word) and the rendered audio with its truth."""
+def make_track(rng: np.random.Generator, words: list[str], snr_db, library, voices,
+               inside: float = 0.0):
+    """One 60 s track: events (onset, word) and the rendered audio with its truth.
+    inside: the chance that a demonstration also holds a distractor word between its start
+    and its stop (half of them the similar-sounding ones), as a demonstrator who talks while
+    grasping; 0 draws nothing more from rng (the same tracks as before the option)."""
     events, t = [], 0.8
     others = [w for w in words if w not in ("start", "stop")]
     similar = list(SIMILAR)
@@ -105,7 +113,13 @@ def make_track(rng: np.random.Generator, words: list[str], snr_db, library, voic
         events.append((t, d))
         t += rng.uniform(1.2, 2.0)
         events.append((t, "start"))
-        t += rng.uniform(3.0, 6.0)
+        length = rng.uniform(3.0, 6.0)
+        if inside > 0 and rng.uniform() < inside:
+            pool = list(SIMILAR) + ["stock", "step"] if rng.uniform() < 0.5 else others
+            pool = [w for w in pool if w in words] or others
+            events.append((t + rng.uniform(1.2, length - 1.2),
+                           pool[int(rng.integers(len(pool)))]))
+        t += length
         events.append((t, "stop"))
         t += rng.uniform(1.2, 2.0)
         events.append((t, others[int(rng.integers(len(others)))]))
@@ -192,24 +206,34 @@ def detect(audio: np.ndarray, method: str, models: dict, args) -> list[S.Word]:
     NN / 100 instead of 0.7) or "classifier-tta" (its probabilities averaged over the
     frequency warps `--warps`), "classifier-adapt" (its second pass on the track's own
     talker, `speech.adapt_to_talker` with its defaults) or "classifier-adwhole" (the same
-    comparing whole words)."""
+    comparing whole words); "conv", "conv-tNN" the fold's conv model. These decide each
+    utterance alone; a suffix "+gP" or "+gPfF" (`conv+g2`) decides under the start/stop
+    grammar (`speech.decode_grammar`, penalty P, floor F)."""
+    if "+g" in method:
+        base, _, pen = method.partition("+g")
+        pen, _, floor = pen.partition("f")
+        model = models[base] if base.startswith("conv") else models.get("classifier")
+        return S.detect_words(audio, S.SR, model=model, grammar=float(pen),
+                              grammar_floor=float(floor) if floor else S.GRAMMAR_FLOOR)
+    kw = {"grammar": None}
     if method.startswith("classifier-t") and method[12:].isdigit():  # classifier-t50: 0.50
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
-                              threshold=int(method[12:]) / 100)
+                              threshold=int(method[12:]) / 100, **kw)
     if method == "classifier-adapt":
-        return S.detect_words(audio, S.SR, model=models.get("classifier"), adapt=True)
+        return S.detect_words(audio, S.SR, model=models.get("classifier"), adapt=True, **kw)
     if method == "classifier-adwhole":   # the second pass comparing whole words
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
-                              adapt={"window": "whole", "factor": 1.6})
+                              adapt={"window": "whole", "factor": 1.6}, **kw)
     if method.startswith("conv"):         # a conv keyword model of this fold (--conv-params)
         base, _, thr = method.rpartition("-t")
         if base and thr.isdigit():         # conv-t50: that model with threshold 0.50
-            return S.detect_words(audio, S.SR, model=models[base], threshold=int(thr) / 100)
-        return S.detect_words(audio, S.SR, model=models[method])
+            return S.detect_words(audio, S.SR, model=models[base], threshold=int(thr) / 100,
+                                  **kw)
+        return S.detect_words(audio, S.SR, model=models[method], **kw)
     if method == "classifier-tta":
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
-                              warps=tuple(float(w) for w in args.warps.split(",")))
-    return S.detect_words(audio, S.SR, method=method, model=models.get(method))
+                              warps=tuple(float(w) for w in args.warps.split(",")), **kw)
+    return S.detect_words(audio, S.SR, method=method, model=models.get(method), **kw)
 
 
 def main(argv=None) -> int:
@@ -221,6 +245,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tracks", type=int, default=None, help="tracks per fold and SNR")
     ap.add_argument("--train-tracks", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--inside", type=float, default=0.0,
+                    help="chance of a distractor word inside each demonstration (default 0: "
+                         "distractors only between demonstrations)")
     # defaults = the shipped model's recipe (data/speech/make_model.py), fewer tracks
     ap.add_argument("--vtlp", type=float, default=0.15,
                     help="vocal-tract-length warp range of the training tracks")
@@ -303,7 +330,8 @@ def main(argv=None) -> int:
                     seed=args.seed + g, out=cached)
                 t_train.append(time.perf_counter() - t0)
         conv_methods = sorted({m.rpartition("-t")[0] if m.rpartition("-t")[2].isdigit()
-                               else m for m in methods if m.startswith("conv")})
+                               else m.partition("+g")[0] for m in methods
+                               if m.startswith("conv")})
         if conv_methods:
             import importlib.util
 
@@ -340,7 +368,7 @@ def main(argv=None) -> int:
                 talkers = [test_voices[k % 2]] if args.one_talker else test_voices
                 words = sorted({w for v, w in library if v == talkers[0]} | set(SIMILAR)) \
                     if args.one_talker else fold_words
-                audio, truth = make_track(rng, words, snr, library, talkers)
+                audio, truth = make_track(rng, words, snr, library, talkers, args.inside)
                 for m in methods:
                     t0 = time.perf_counter()
                     found = detect(audio, m, models, args)
@@ -367,7 +395,7 @@ def main(argv=None) -> int:
         all_words = sorted({w for _, w in library})
         for snr in snrs:
             for _ in range(2 * n_tracks):
-                audio, truth = make_track(rng, all_words, snr, library, None)
+                audio, truth = make_track(rng, all_words, snr, library, None, args.inside)
                 t0 = time.perf_counter()
                 found = S.detect_words(audio, S.SR, model=shipped)
                 sec = time.perf_counter() - t0

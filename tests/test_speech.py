@@ -229,7 +229,8 @@ def test_real_recorded_stop_clips_are_found_in_moderate_noise():
     lib = {k: v for k, v in real.items() if k[1] == "stop"}
     audio, truth = compose_speech_track(2.0 * len(stops) + 1.0, ev, snr_db=20.0, rng=2,
                                         clips=lib)
-    found = [w for w in S.detect_words(audio, 16000) if w.word == "stop"]
+    # ten stops in a row: the classifier's hearing, without the start/stop grammar
+    found = [w for w in S.detect_words(audio, 16000, grammar=None) if w.word == "stop"]
     hits = sum(any(abs(w.onset_s - e["onset_s"]) < 0.25 for w in found) for e in truth)
     assert hits >= 8
     assert len(found) <= len(truth)

@@ -241,9 +241,10 @@ def test_detection_threshold_defaults_to_the_models_own(tmp_path):
     m.save(tmp_path / "c.npz")
     m2 = S.load_keyword_model(tmp_path / "c.npz")
     assert m2.threshold == 0.5
-    found = S.detect_words(audio, 16000, model=m2)
+    # each word decided alone (a lone weak start breaks the start/stop grammar)
+    found = S.detect_words(audio, 16000, model=m2, grammar=None)
     assert [w.word for w in found] == ["start"] and np.isclose(found[0].score, 0.6)
-    assert S.detect_words(audio, 16000, model=m2, threshold=0.7) == []
+    assert S.detect_words(audio, 16000, model=m2, threshold=0.7, grammar=None) == []
     assert S.KeywordClassifier.threshold == 0.7
 
 
@@ -278,7 +279,8 @@ def test_shipped_model_finds_real_stop_recordings_at_10db():
     lib = {k: v for k, v in real.items() if k[1] == "stop"}
     ev = [(1.0 + 2.0 * i, "stop") for i in range(len(lib))]
     audio, truth = compose_speech_track_real(ev, lib)
-    found = [w for w in S.detect_words(audio, 16000) if w.word == "stop"]
+    # ten stops in a row: the classifier's hearing, without the start/stop grammar
+    found = [w for w in S.detect_words(audio, 16000, grammar=None) if w.word == "stop"]
     hits = sum(any(abs(w.onset_s - e["onset_s"]) < 0.25 for w in found) for e in truth)
     assert hits >= 7 and len(found) <= len(truth)
 

@@ -42,7 +42,14 @@ found only 25–75 % of the words at 10 dB here, with false alarms on "star", "s
      word of a JSGF grammar `keywords | filler words` with `bestpath=False`; any word of the CMU
      dictionary, no training — but it fails in noise (benchmark).
    `benchmarks/bench_speech.py` compares both on held-out voices and real "stop" recordings.
-3. Optional (`detect_words(adapt=True)`, off by default, numbers in `adapt_to_talker`): a
+3. The decisions are made for the whole recording together under the start/stop grammar
+   (`decode_grammar`, on by default: `GRAMMAR_PENALTY` nats per break of the alternation):
+   a keyword that breaks it is dropped when its evidence is weaker than the penalty, a
+   weak one (p >= `GRAMMAR_FLOOR`) is taken when it mends it, and each such change is
+   reported (`notes`; `segment_file` puts them among its warnings). Held out
+   (benchmark): see README — it removes most false alarms on "star" / "stark" / "top"
+   next to a real keyword and recovers real "stop"s heard at p 0.1-0.5.
+4. Optional (`detect_words(adapt=True)`, off by default, numbers in `adapt_to_talker`): a
    second pass that compares the recording's keyword decisions with each other by DTW and
    demotes the one that sounds unlike the talker's others.
 
@@ -1027,12 +1034,18 @@ def adapt_to_talker(D: np.ndarray, segments: list[tuple[int, int]], P: np.ndarra
 
 # ----------------------------------------------------------------------------- public API
 
+GRAMMAR_PENALTY = 2.0   # nats per break of start/stop alternation (`decode_grammar`)
+GRAMMAR_FLOOR = 0.1     # lowest keyword probability the grammar may take
+
+
 def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
                  method: str = "classifier",
                  model: "KeywordClassifier | ConvKeywordClassifier | None" = None,
                  threshold: float | None = None, min_gap_s: float = 0.6,
-                 warps: tuple[float, ...] = (1.0,), adapt: bool | dict = False
-                 ) -> list[Word]:
+                 warps: tuple[float, ...] = (1.0,), adapt: bool | dict = False,
+                 grammar: float | None = GRAMMAR_PENALTY,
+                 grammar_floor: float = GRAMMAR_FLOOR,
+                 notes: list[str] | None = None) -> list[Word]:
     """Find the keywords in `audio` (any rate), in time order.
 
     method "classifier" uses `model` (default: the shipped one; it must know every word), and
@@ -1042,7 +1055,10 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
     lower is also heard as if normalised to the voices trained on. method "sphinx" decodes
     each segment with pocketsphinx and a grammar. adapt: a second pass on the recording's
     own talker (`adapt_to_talker`; True, or a dict of its options; measured too small a
-    gain to be the default)."""
+    gain to be the default). grammar: with two words (start, stop), the decisions are made
+    for the whole recording under their alternation (`decode_grammar`, penalty in nats per
+    break; None or 0: each utterance alone); what it decided differently is appended to
+    `notes` when a list is given."""
     words = tuple(str(w).lower() for w in words)
     x = prepare(audio, sr)
     D = floor_normalised(x)
@@ -1070,12 +1086,109 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
         P = adapt_to_talker(D, segs, P, model.classes_, words, threshold=threshold,
                             **(adapt if isinstance(adapt, dict) else {}))
     cls = list(model.classes_)
+    if grammar and len(words) == 2:
+        return decode_grammar(segs, P, cls, words, threshold=threshold, penalty=grammar,
+                              floor=grammar_floor, min_gap_s=min_gap_s, notes=notes)
     out = []
     for (a, b), p in zip(segs, P):
         k = int(np.argmax(p))
         if cls[k] in words and p[k] >= threshold:
             out.append(Word(cls[k], a * HOP / SR, b * HOP / SR, float(p[k])))
     return merge_close(out, min_gap_s)
+
+
+def _utterances(segs: list[tuple[int, int]], min_gap_s: float) -> list[list[int]]:
+    """Indices of the segments of each utterance: segments whose onsets follow each other by
+    less than `min_gap_s` (a word split at a stop closure) are one (as `merge_close`)."""
+    groups: list[list[int]] = []
+    for i, (a, _) in enumerate(segs):
+        if groups and (a - segs[groups[-1][0]][0]) * HOP / SR < min_gap_s:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
+
+
+def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *,
+                   threshold: float = 0.5, penalty: float = GRAMMAR_PENALTY,
+                   floor: float = GRAMMAR_FLOOR,
+                   min_gap_s: float = 0.6, notes: list[str] | None = None) -> list[Word]:
+    """Keyword decisions for a whole recording under the start/stop grammar (Viterbi).
+
+    Why: a demonstrator alternates "start" and "stop". Deciding each utterance alone, a
+    "stark" heard as "start" just before the real one, or a real "stop" whose probability fell
+    to 0.3 in noise, breaks that alternation; knowing it, a listener would not hear them so.
+    Each utterance u is labelled start, stop or other; labelling it keyword k earns its
+    log-odds against the threshold, logit(q_u,k) - logit(threshold) (q: the class probability,
+    the best over the utterance's segments), so with no grammar (penalty 0) this is exactly
+    the per-utterance rule. Every break of the grammar — a start while one is open, a stop
+    with none open, a start left open at the end — costs `penalty` (nats). The best labelling
+    keeps a confident break (a demonstrator who restarts is still reported by
+    `pair_intervals`), drops a weak keyword that breaks it and takes a weak one (q >= floor)
+    that mends it. Nothing is silent: each decision that differs from the per-utterance rule
+    is appended to `notes` (when a list is given) with its time and probability."""
+    start_w, stop_w = words
+    ks = [list(classes).index(start_w), list(classes).index(stop_w)]
+    groups = _utterances(segs, min_gap_s)
+    n = len(groups)
+    if n == 0:
+        return []
+    q = np.array([[P[g, k].max() for k in ks] for g in groups])          # (n, 2)
+    eps = 1e-6
+    qc = np.clip(q, eps, 1 - eps)
+    thr = float(np.clip(threshold, eps, 1 - eps))
+    gain = np.log(qc / (1 - qc)) - np.log(thr / (1 - thr))
+    gain[q < floor] = -np.inf                       # too unlike the word to be taken at all
+    # the per-utterance rule: some segment's most probable class is k, at >= threshold
+    alone_ok = np.array([[bool(((P[g].argmax(axis=1) == k) & (P[g, k] >= threshold)).any())
+                          for k in ks] for g in groups])
+    # states: 0 idle, 1 open; score[u, s] best total after utterance u ending in state s
+    NEG = -np.inf
+    score = np.full((n + 1, 2), NEG)
+    score[0, 0] = 0.0
+    back = np.zeros((n + 1, 2, 2), int)               # (previous state, label 0/1/2)
+    for u in range(n):
+        for s in (0, 1):
+            base = score[u, s]
+            if base == NEG:
+                continue
+            # other: state unchanged
+            opts = [(s, 0, base)]
+            # start: opens (a break if one is open already)
+            opts.append((1, 1, base + gain[u, 0] - (penalty if s == 1 else 0.0)))
+            # stop: closes an open one (a break if none is open)
+            opts.append((0, 2, base + gain[u, 1] - (penalty if s == 0 else 0.0)))
+            for ns, lab, val in opts:
+                if val > score[u + 1, ns]:
+                    score[u + 1, ns] = val
+                    back[u + 1, ns] = (s, lab)
+    final = np.array([score[n, 0], score[n, 1] - penalty])
+    s = int(np.argmax(final))
+    labels = np.zeros(n, int)
+    for u in range(n, 0, -1):
+        prev, lab = back[u, s]
+        labels[u - 1] = lab
+        s = int(prev)
+    out: list[Word] = []
+    for u, g in enumerate(groups):
+        alone = [j for j in (0, 1) if alone_ok[u, j]]
+        alone_lab = 1 + max(alone, key=lambda j: q[u, j]) if alone else 0
+        lab = int(labels[u])
+        t0 = segs[g[0]][0] * HOP / SR
+        if lab:
+            j = lab - 1
+            # onset: the first segment of the utterance with comparable evidence for the word
+            first = next(x for x in g if P[x, ks[j]] >= 0.5 * q[u, j])
+            t0 = segs[first][0] * HOP / SR
+            out.append(Word(words[j], t0, max(segs[x][1] for x in g) * HOP / SR,
+                            float(q[u, j])))
+        if notes is not None and lab != alone_lab:
+            said = lambda L: "other word" if L == 0 else f"'{words[L - 1]}'"   # noqa: E731
+            pj = q[u, (lab or alone_lab) - 1]
+            notes.append(f"{t0:.2f} s: heard as {said(lab)} rather than {said(alone_lab)} "
+                         f"(p {pj:.2f}, threshold {threshold:.2f}) to keep start/stop "
+                         f"alternating")
+    return out
 
 
 def merge_close(found: list[Word], min_gap_s: float = 0.6) -> list[Word]:
@@ -1134,10 +1247,13 @@ def pair_intervals(words: list[Word], min_s: float = 0.5, max_s: float = 60.0,
 def segment_file(path: str | Path, *, words=("start", "stop"), min_s: float = 0.5,
                  max_s: float = 60.0, method: str = "classifier",
                  threshold: float | None = None,
-                 model: "KeywordClassifier | ConvKeywordClassifier | str | Path | None" = None
+                 model: "KeywordClassifier | ConvKeywordClassifier | str | Path | None" = None,
+                 grammar: float | None = GRAMMAR_PENALTY
                  ) -> tuple[list[Interval], list[str]]:
     """Demonstration intervals of a WAV file (any rate, mono or stereo); model: a
-    KeywordClassifier or its .npz (default: the shipped one)."""
+    KeywordClassifier or its .npz (default: the shipped one). The warnings also say where
+    the start/stop grammar (`decode_grammar`; None: off) heard a word differently from its
+    classifier alone."""
     from demograsp.io import read_wav
 
     x, sr = read_wav(path)
@@ -1145,5 +1261,9 @@ def segment_file(path: str | Path, *, words=("start", "stop"), min_s: float = 0.
         return [], [f"{path}: audio is empty"]
     if isinstance(model, (str, Path)):
         model = load_keyword_model(model)
-    found = detect_words(x, sr, words, method=method, threshold=threshold, model=model)
-    return pair_intervals(found, min_s, max_s, start_word=words[0], stop_word=words[1])
+    notes: list[str] = []
+    found = detect_words(x, sr, words, method=method, threshold=threshold, model=model,
+                         grammar=grammar, notes=notes)
+    intervals, warnings = pair_intervals(found, min_s, max_s, start_word=words[0],
+                                         stop_word=words[1])
+    return intervals, notes + warnings

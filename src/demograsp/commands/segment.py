@@ -28,6 +28,12 @@ def register(subparsers) -> None:
     p.add_argument("--threshold", type=float, default=None,
                    help="minimum keyword probability (classifier method; default: the "
                         "model's own, 0.7 for an MLP model)")
+    from demograsp.speech import GRAMMAR_PENALTY
+
+    p.add_argument("--grammar", type=float, default=GRAMMAR_PENALTY, metavar="NATS",
+                   help="penalty per break of start/stop alternation when the words of the "
+                        "whole track are decided together (classifier method; default "
+                        "%(default)s; 0 = decide each word alone)")
     p.add_argument("--words-out", metavar="CSV", help="also write every detected word "
                    "(word,onset_s,offset_s,score)")
     p.set_defaults(func=run)
@@ -43,8 +49,12 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--words needs exactly two words (start,stop), got {args.words!r}")
     model = speech.load_keyword_model(args.model) if args.model else None
     x, sr = read_wav(args.audio)
+    notes: list[str] = []
     found = speech.detect_words(x, sr, words, method=args.method, model=model,
-                                threshold=args.threshold) if x.size else []
+                                threshold=args.threshold, grammar=args.grammar,
+                                notes=notes) if x.size else []
+    for n in notes:
+        print(f"note: {args.audio}: {n}", file=sys.stderr)
     intervals, warnings = speech.pair_intervals(found, args.min_s, args.max_s,
                                                 start_word=words[0], stop_word=words[1])
     for w in warnings:
