@@ -211,10 +211,16 @@ def detect(audio: np.ndarray, method: str, models: dict, args) -> list[S.Word]:
     grammar (`speech.decode_grammar`, penalty P, floor F)."""
     if "+g" in method:
         base, _, pen = method.partition("+g")
+        pen, _, bonus = pen.partition("b")
         pen, _, floor = pen.partition("f")
-        model = models[base] if base.startswith("conv") else models.get("classifier")
+        name, _, thr = base.rpartition("-t")
+        if not (name and thr.isdigit()):
+            name, thr = base, ""
+        model = models[name] if name.startswith("conv") else models.get("classifier")
         return S.detect_words(audio, S.SR, model=model, grammar=float(pen),
-                              grammar_floor=float(floor) if floor else S.GRAMMAR_FLOOR)
+                              grammar_floor=float(floor) if floor else S.GRAMMAR_FLOOR,
+                              grammar_bonus=float(bonus) if bonus else 0.0,
+                              threshold=int(thr) / 100 if thr else None)
     kw = {"grammar": None}
     if method.startswith("classifier-t") and method[12:].isdigit():  # classifier-t50: 0.50
         return S.detect_words(audio, S.SR, model=models.get("classifier"),
@@ -330,7 +336,7 @@ def main(argv=None) -> int:
                     seed=args.seed + g, out=cached)
                 t_train.append(time.perf_counter() - t0)
         conv_methods = sorted({m.rpartition("-t")[0] if m.rpartition("-t")[2].isdigit()
-                               else m.partition("+g")[0] for m in methods
+                               else m for m in (mm.partition("+g")[0] for mm in methods)
                                if m.startswith("conv")})
         if conv_methods:
             import importlib.util

@@ -44,7 +44,8 @@ def test_no_penalty_is_the_per_utterance_rule(seed):
     P = rng.dirichlet(np.full(len(CLASSES), 0.4), size=n)
     thr = float(rng.uniform(0.5, 0.8))
     segs = _segs(n)
-    got = S.decode_grammar(segs, P, CLASSES, ("start", "stop"), threshold=thr, penalty=0.0)
+    got = S.decode_grammar(segs, P, CLASSES, ("start", "stop"), threshold=thr, penalty=0.0,
+                           pair_bonus=0.0)
     want = _per_utterance(segs, P, thr)
     assert [(w.word, round(w.onset_s * S.SR / S.HOP)) for w in got] == want
 
@@ -95,14 +96,23 @@ def test_confident_breaks_are_kept_for_pairing_to_report():
 
 
 def test_weak_words_alone_make_no_demonstration():
-    # nothing above threshold: the grammar has nothing to mend and takes nothing
+    # nothing above threshold: without the pair bonus nothing is taken; with it, only a
+    # start-stop pair whose log-odds and bonus sum above zero
     rng = np.random.default_rng()
     n = 12
     rows = [{"start": float(rng.uniform(0.1, 0.45))} if i % 2 == 0 else
             {"stop": float(rng.uniform(0.1, 0.45))} for i in range(n)]
-    got = S.decode_grammar(_segs(n), _probs(rows), CLASSES, ("start", "stop"),
-                           threshold=0.5, penalty=3.0)
+    P = _probs(rows)
+    got = S.decode_grammar(_segs(n), P, CLASSES, ("start", "stop"), threshold=0.5,
+                           penalty=3.0, pair_bonus=0.0)
     assert got == []
+    got = S.decode_grammar(_segs(n), P, CLASSES, ("start", "stop"), threshold=0.5,
+                           penalty=3.0, pair_bonus=1.0)
+    logit = lambda p: np.log(p / (1 - p))          # noqa: E731
+    intervals, warnings = S.pair_intervals(got)
+    assert not warnings and len(intervals) == len(got) // 2
+    for iv in intervals:
+        assert logit(iv.start_score) + logit(iv.stop_score) + 1.0 > 0
     assert S.decode_grammar([], np.zeros((0, len(CLASSES))), CLASSES, ("start", "stop")) == []
 
 
@@ -115,3 +125,15 @@ def test_segments_of_one_word_are_one_utterance_with_the_first_onset():
     assert got[1].onset_s == pytest.approx(GAP * S.HOP / S.SR)
     assert got[1].offset_s == pytest.approx((GAP + 50) * S.HOP / S.SR)
     assert got[1].score == pytest.approx(0.8)
+
+
+def test_a_weak_start_and_stop_pair_is_taken_with_the_pair_bonus():
+    # a start at 0.53 and its stop heard at 0.29 (as "stock" at 0.5): log-odds 0.12 - 0.90
+    P = _probs([{"start": 0.53}, {"stop": 0.29, "stock": 0.5}])
+    alone = S.decode_grammar(_segs(2), P, CLASSES, ("start", "stop"), threshold=0.5,
+                             penalty=2.0, pair_bonus=0.0)
+    assert alone == []
+    notes: list[str] = []
+    got = S.decode_grammar(_segs(2), P, CLASSES, ("start", "stop"), threshold=0.5,
+                           penalty=2.0, pair_bonus=1.0, notes=notes)
+    assert [w.word for w in got] == ["start", "stop"] and len(notes) == 1

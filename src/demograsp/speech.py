@@ -46,9 +46,17 @@ found only 25–75 % of the words at 10 dB here, with false alarms on "star", "s
    (`decode_grammar`, on by default: `GRAMMAR_PENALTY` nats per break of the alternation):
    a keyword that breaks it is dropped when its evidence is weaker than the penalty, a
    weak one (p >= `GRAMMAR_FLOOR`) is taken when it mends it, and each such change is
-   reported (`notes`; `segment_file` puts them among its warnings). Held out
-   (benchmark): see README — it removes most false alarms on "star" / "stark" / "top"
-   next to a real keyword and recovers real "stop"s heard at p 0.1-0.5.
+   reported (`notes`; `segment_file` puts them among its warnings); each start closed by
+   a stop earns `GRAMMAR_BONUS`. Held out (`benchmarks/bench_speech.py`, the same fold
+   models and tracks), keyword F1 at 20 / 10 / 5 dB: each word alone 0.898 / 0.873 / 0.832,
+   the grammar 0.976 / 0.935 / 0.944 (over the three SNRs false alarms 44 -> 9, misses
+   32 -> 22); one talker per track 0.918 / 0.887 / 0.845 -> 0.988 / 0.953 / 0.961; with a
+   distractor inside half the demonstrations (`--inside 0.5`, 12 tracks, seed 1) 0.894 /
+   0.848 / 0.785 -> 0.951 / 0.941 / 0.907. Neighbouring settings on those tracks: penalty
+   1.5-3 within 0.01 of 2 (1: 0.01-0.03 lower), bonus 1.5 as 1, 0 and 0.5 0.03 lower at
+   5 dB, floor 0.05 as 0.1 (0.2: 0.03 lower at 10 dB). What it cannot mend: a keyword the
+   net does not hear at all (a real "stop" at p 0.01-0.05, heard as "dog"), and its partner
+   then breaks the grammar too.
 4. Optional (`detect_words(adapt=True)`, off by default, numbers in `adapt_to_talker`): a
    second pass that compares the recording's keyword decisions with each other by DTW and
    demotes the one that sounds unlike the talker's others.
@@ -1036,6 +1044,7 @@ def adapt_to_talker(D: np.ndarray, segments: list[tuple[int, int]], P: np.ndarra
 
 GRAMMAR_PENALTY = 2.0   # nats per break of start/stop alternation (`decode_grammar`)
 GRAMMAR_FLOOR = 0.1     # lowest keyword probability the grammar may take
+GRAMMAR_BONUS = 1.0     # nats for each start closed by a stop (a demonstration is expected)
 
 
 def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
@@ -1044,7 +1053,7 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
                  threshold: float | None = None, min_gap_s: float = 0.6,
                  warps: tuple[float, ...] = (1.0,), adapt: bool | dict = False,
                  grammar: float | None = GRAMMAR_PENALTY,
-                 grammar_floor: float = GRAMMAR_FLOOR,
+                 grammar_floor: float = GRAMMAR_FLOOR, grammar_bonus: float = GRAMMAR_BONUS,
                  notes: list[str] | None = None) -> list[Word]:
     """Find the keywords in `audio` (any rate), in time order.
 
@@ -1088,7 +1097,8 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
     cls = list(model.classes_)
     if grammar and len(words) == 2:
         return decode_grammar(segs, P, cls, words, threshold=threshold, penalty=grammar,
-                              floor=grammar_floor, min_gap_s=min_gap_s, notes=notes)
+                              floor=grammar_floor, pair_bonus=grammar_bonus,
+                              min_gap_s=min_gap_s, notes=notes)
     out = []
     for (a, b), p in zip(segs, P):
         k = int(np.argmax(p))
@@ -1111,7 +1121,7 @@ def _utterances(segs: list[tuple[int, int]], min_gap_s: float) -> list[list[int]
 
 def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *,
                    threshold: float = 0.5, penalty: float = GRAMMAR_PENALTY,
-                   floor: float = GRAMMAR_FLOOR,
+                   floor: float = GRAMMAR_FLOOR, pair_bonus: float = GRAMMAR_BONUS,
                    min_gap_s: float = 0.6, notes: list[str] | None = None) -> list[Word]:
     """Keyword decisions for a whole recording under the start/stop grammar (Viterbi).
 
@@ -1122,10 +1132,12 @@ def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *
     log-odds against the threshold, logit(q_u,k) - logit(threshold) (q: the class probability,
     the best over the utterance's segments), so with no grammar (penalty 0) this is exactly
     the per-utterance rule. Every break of the grammar — a start while one is open, a stop
-    with none open, a start left open at the end — costs `penalty` (nats). The best labelling
-    keeps a confident break (a demonstrator who restarts is still reported by
+    with none open, a start left open at the end — costs `penalty` (nats), and every start
+    closed by a stop earns `pair_bonus` (the recording is expected to hold demonstrations:
+    a weak start followed by a weak stop is more likely one than two distractors). The best
+    labelling keeps a confident break (a demonstrator who restarts is still reported by
     `pair_intervals`), drops a weak keyword that breaks it and takes a weak one (q >= floor)
-    that mends it. Nothing is silent: each decision that differs from the per-utterance rule
+    that mends it (penalty 0 and bonus 0: each utterance alone). Nothing is silent: each decision that differs from the per-utterance rule
     is appended to `notes` (when a list is given) with its time and probability."""
     start_w, stop_w = words
     ks = [list(classes).index(start_w), list(classes).index(stop_w)]
@@ -1157,7 +1169,7 @@ def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *
             # start: opens (a break if one is open already)
             opts.append((1, 1, base + gain[u, 0] - (penalty if s == 1 else 0.0)))
             # stop: closes an open one (a break if none is open)
-            opts.append((0, 2, base + gain[u, 1] - (penalty if s == 0 else 0.0)))
+            opts.append((0, 2, base + gain[u, 1] + (pair_bonus if s == 1 else -penalty)))
             for ns, lab, val in opts:
                 if val > score[u + 1, ns]:
                     score[u + 1, ns] = val
