@@ -373,3 +373,20 @@ def test_benchmark_folds_keep_held_out_voices_and_their_variants_out_of_training
             assert not any(v.startswith(("xf-slt", "xv-slt")) for v in train)
         if "espeak-en-scotland-m1" in test:
             assert not any("scotland" in v or "+m1-" in v for v in train)
+
+
+def test_channel_eq_moves_speech_by_the_gain_and_leaves_the_floor():
+    """Fresh random energies: no gain is the identity; what is at or below the noise floor
+    stays; well above it (speech dominates) the energy moves by the gain; the random channel
+    is smooth and within its range."""
+    rng = np.random.default_rng()
+    D = rng.uniform(-5.0, 40.0, size=(50, S.N_MELS)).astype(np.float32)
+    assert np.allclose(S.channel_eq(D, np.zeros(S.N_MELS)), D, atol=1e-4)
+    g = S.random_channel(rng, 6.0)
+    assert np.abs(g).max() <= 12.0 and np.abs(np.diff(g)).max() < 1.5
+    out = S.channel_eq(D, g)
+    assert np.array_equal(out[D <= 0], D[D <= 0])
+    hi = D > 30
+    assert np.allclose((out - D)[hi], np.broadcast_to(g, D.shape)[hi], atol=0.02)
+    up = np.broadcast_to(g > 0, D.shape) & (D > 0)
+    assert np.all(out[up] >= D[up] - 1e-4)

@@ -730,13 +730,31 @@ def _edit_distance(a: str, b: str) -> int:
     return prev[-1]
 
 
+def random_channel(rng: np.random.Generator, eq_db: float) -> np.ndarray:
+    """A smooth random gain per mel band (dB, (N_MELS,)) within about ±eq_db: a spectral
+    tilt plus two slow cosine ripples across the bands."""
+    u = np.linspace(-1.0, 1.0, N_MELS)
+    c = rng.uniform(-1.0, 1.0, 3) * np.array([1.0, 0.5, 0.5]) * eq_db
+    return c[0] * u + c[1] * np.cos(np.pi * (u + 1)) + c[2] * np.cos(2 * np.pi * (u + 1))
+
+
+def channel_eq(D: np.ndarray, gain_db: np.ndarray) -> np.ndarray:
+    """Floor-normalised energies D (dB above the noise floor) as if the speech alone had
+    passed a channel of `gain_db` per band and the noise had not: speech-to-noise power
+    10^(D/10) - 1 scaled by the gain (the noise floor, and what lies below it, stay)."""
+    D = np.asarray(D)
+    snr = np.maximum(10.0 ** (D.astype(np.float64) / 10.0) - 1.0, 0.0)
+    out = 10.0 * np.log10(snr * 10.0 ** (np.asarray(gain_db) / 10.0) + 1.0)
+    return np.where(D > 0, out, D).astype(D.dtype)
+
+
 def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "stop"),
                       seed: int = 0, track_s: float = 12.0, clips=None,
                       rate_jitter: float = 0.12, word_classes: bool = True,
                       vtlp: float = 0.0, focus_voices=None, focus_share: float = 0.0,
                       lifter: int = 0, features: str = "pooled",
                       end_smooth: int = FRONT_SMOOTH, near_weight: float = 4.0,
-                      onset_pre: int = FEAT_PRE
+                      onset_pre: int = FEAT_PRE, eq_db: float = 0.0
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Segments and labels from synthetic tracks (the same segmentation as at run time).
 
@@ -757,7 +775,9 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     net's). end_smooth: the end window's front-end smoothing (windows only; see
     `ConvKeywordClassifier(end_smooth=)`, the model must be made with the same value).
     near_weight: how much more often the near-miss distractors are drawn. onset_pre: the
-    first window's lead-in (windows only; `ConvKeywordClassifier(onset_pre=)`)."""
+    first window's lead-in (windows only; `ConvKeywordClassifier(onset_pre=)`). eq_db: each
+    track's speech heard through a random smooth channel of up to ±eq_db per band
+    (`channel_eq`; another microphone and room than the clips')."""
     if features not in ("pooled", "windows"):
         raise ConfigError(f"unknown features {features!r} (pooled, windows)")
     from demograsp.synth.audio import bundled_clips, compose_speech_track
@@ -808,6 +828,10 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
         D = floor_normalised(audio, warp=warp, lifter=lifter)
         D_end = floor_normalised(audio, smooth=end_smooth, warp=warp, lifter=lifter) \
             if features == "windows" and end_smooth != FRONT_SMOOTH else None
+        if eq_db:
+            g = random_channel(rng, eq_db)
+            D = channel_eq(D, g)
+            D_end = None if D_end is None else channel_eq(D_end, g)
         onsets = np.array([e["onset_s"] for e in truth])
         labels = []
         for a, _ in segs:
@@ -1058,9 +1082,10 @@ def detect_words(audio: np.ndarray, sr: int, words=("start", "stop"), *,
     """Find the keywords in `audio` (any rate), in time order.
 
     method "classifier" uses `model` (default: the shipped one; it must know every word), and
-    reports a segment as a keyword when that class's probability is >= threshold (score = that
-    probability; None: the model's own `threshold`, 0.7 for the MLP). warps: the classifier's probabilities are averaged over features computed
-    with these frequency-axis warps (`log_mel(warp=)`): a talker whose formants sit higher or
+    alone would report a segment as a keyword when that class's probability is >= threshold
+    (score = that probability; None: the model's own `threshold`, 0.7 for the MLP); the
+    grammar (below) weighs each probability against that threshold. warps: the classifier's
+    probabilities are averaged over features computed with these frequency-axis warps (`log_mel(warp=)`): a talker whose formants sit higher or
     lower is also heard as if normalised to the voices trained on. method "sphinx" decodes
     each segment with pocketsphinx and a grammar. adapt: a second pass on the recording's
     own talker (`adapt_to_talker`; True, or a dict of its options; measured too small a
@@ -1130,15 +1155,15 @@ def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *
     to 0.3 in noise, breaks that alternation; knowing it, a listener would not hear them so.
     Each utterance u is labelled start, stop or other; labelling it keyword k earns its
     log-odds against the threshold, logit(q_u,k) - logit(threshold) (q: the class probability,
-    the best over the utterance's segments), so with no grammar (penalty 0) this is exactly
-    the per-utterance rule. Every break of the grammar — a start while one is open, a stop
-    with none open, a start left open at the end — costs `penalty` (nats), and every start
-    closed by a stop earns `pair_bonus` (the recording is expected to hold demonstrations:
-    a weak start followed by a weak stop is more likely one than two distractors). The best
+    the best over the utterance's segments). Every break of the grammar — a start while one
+    is open, a stop with none open, a start left open at the end — costs `penalty` (nats),
+    and every start closed by a stop earns `pair_bonus` (the recording is expected to hold
+    demonstrations: a weak start followed by a weak stop is more likely one than two
+    distractors). With penalty and bonus 0 this is exactly the per-utterance rule. The best
     labelling keeps a confident break (a demonstrator who restarts is still reported by
     `pair_intervals`), drops a weak keyword that breaks it and takes a weak one (q >= floor)
-    that mends it (penalty 0 and bonus 0: each utterance alone). Nothing is silent: each decision that differs from the per-utterance rule
-    is appended to `notes` (when a list is given) with its time and probability."""
+    that mends it. Nothing is silent: each decision that differs from the per-utterance
+    rule is appended to `notes` (when a list is given) with its time and probability."""
     start_w, stop_w = words
     ks = [list(classes).index(start_w), list(classes).index(stop_w)]
     groups = _utterances(segs, min_gap_s)

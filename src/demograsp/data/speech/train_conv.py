@@ -43,7 +43,7 @@ DEFAULTS = {"channels": (8, 16, 32), "hidden": 64, "epochs": 30, "batch": 128, "
             "end_smooth": 5, "onset_pre": 5, "stretch": 0.0}
 # options of the training SET (speech.make_training_set), not of fit: callers pass them there;
 # MODEL_KEYS go to both (the features and the model, which must compute them again)
-DATA_KEYS = ("end_smooth", "onset_pre", "near_weight")
+DATA_KEYS = ("end_smooth", "onset_pre", "near_weight", "eq_db")
 MODEL_KEYS = ("end_smooth", "onset_pre")
 
 
