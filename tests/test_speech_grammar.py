@@ -137,3 +137,33 @@ def test_a_weak_start_and_stop_pair_is_taken_with_the_pair_bonus():
     got = S.decode_grammar(_segs(2), P, CLASSES, ("start", "stop"), threshold=0.5,
                            penalty=2.0, pair_bonus=1.0, notes=notes)
     assert [w.word for w in got] == ["start", "stop"] and len(notes) == 1
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_segment_cli_notes_each_word_the_grammar_heard_differently(tmp_path, capsys, seed):
+    """Real audio at 5 dB: the words with and without the grammar differ exactly where the
+    grammar printed a note."""
+    from demograsp.cli import main as cli_main
+    from demograsp.io import read_csv, write_wav
+    from demograsp.synth.audio import compose_speech_track
+
+    ev = [(1.0, "stark"), (2.6, "start"), (6.0, "stop"), (8.0, "top"), (10.0, "start"),
+          (14.0, "stop"), (16.0, "star")]
+    x, _ = compose_speech_track(18.0, ev, snr_db=5.0, rng=seed)
+    wav = tmp_path / "a.wav"
+    write_wav(wav, x, 16000)
+    words = {}
+    for g in ("2", "0"):
+        assert cli_main(["segment", str(wav), "--out", str(tmp_path / f"iv{g}.csv"),
+                         "--grammar", g, "--words-out", str(tmp_path / f"w{g}.csv")]) == 0
+        err = capsys.readouterr().err
+        w = read_csv(tmp_path / f"w{g}.csv")
+        words[g] = {(str(a), round(float(t), 2)) for a, t in zip(w["word"], w["onset_s"])}
+        notes = [ln for ln in err.splitlines() if ln.startswith("note:")]
+        if g == "0":
+            assert notes == []
+        else:
+            noted = [float(ln.split(": ")[2].split(" s")[0]) for ln in notes]
+    changed = sorted({t for _, t in words["2"] ^ words["0"]})
+    assert len(changed) == len(noted)
+    assert np.allclose(changed, sorted(noted), atol=0.3)

@@ -69,5 +69,5 @@ def run(args: argparse.Namespace) -> int:
                                    "offset_s": [w.offset_s for w in found],
                                    "score": [w.score for w in found]})
     print(f"{len(intervals)} demonstration(s), {len(found)} keyword(s), "
-          f"{len(warnings)} warning(s); wrote {args.out}")
+          f"{len(notes)} grammar note(s), {len(warnings)} warning(s); wrote {args.out}")
     return 0
