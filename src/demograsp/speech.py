@@ -777,7 +777,8 @@ def make_training_set(n_tracks: int = 300, *, voices=None, keywords=("start", "s
     near_weight: how much more often the near-miss distractors are drawn. onset_pre: the
     first window's lead-in (windows only; `ConvKeywordClassifier(onset_pre=)`). eq_db: each
     track's speech heard through a random smooth channel of up to ±eq_db per band
-    (`channel_eq`; another microphone and room than the clips')."""
+    (`channel_eq`; another microphone and room than the clips'; measured held out with 6 dB
+    and not better, `data/speech/make_model.py`)."""
     if features not in ("pooled", "windows"):
         raise ConfigError(f"unknown features {features!r} (pooled, windows)")
     from demograsp.synth.audio import bundled_clips, compose_speech_track

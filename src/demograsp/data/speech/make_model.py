@@ -38,6 +38,11 @@ Aimed at those errors, measured as single nets on the same folds and tracks (600
 - tempo perturbation without pitch change (`{"stretch": 0.15}`, train_conv `_stretch`)
   0.90 / 0.87 / 0.82.
 - lead-in + tempo (`{"onset_pre": 20, "stretch": 0.15}`) 0.91 / 0.86 / 0.82.
+- each training track's speech through a random smooth channel of up to ±6 dB per band
+  (`{"eq_db": 6.0}`, `speech.channel_eq`; aimed at real "stop"s heard as "dog"), a 3-net
+  ensemble: 0.91 / 0.87 / 0.80 alone (shipped recipe 0.90 / 0.87 / 0.83) and 0.98 / 0.91 /
+  0.91 under the start/stop grammar (shipped recipe 0.98 / 0.94 / 0.94); real-stop recall at
+  10 dB 0.71 vs 0.76, and fold 3 (flite-rms, espeak-en-scotland-m1) fell from 0.82 to 0.67.
 Each is within one net's seed spread (±0.02) of the shipped-recipe net and none reaches the
 shipped ensemble at 10 dB, so none was grown into a 3-net ensemble.
 The MLP (without `--conv`): `--lifter 16` (features without the talker's pitch harmonics)
