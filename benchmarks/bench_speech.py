@@ -25,8 +25,10 @@ Methods named `conv*` train the convolutional network (`speech.ConvKeywordClassi
 each fold on the SAME training tracks as the fold's MLP, through the PyTorch environment
 (`data/speech/train_conv.py` as a subprocess, options per method from `--conv-params`);
 a suffix `-tNN` evaluates a model at threshold NN / 100 (`classifier-t50`, `conv-t40`), a
-suffix `+gP` (`conv+g2`, `conv+g2f0.2`) the same model under the start/stop grammar
-(`speech.decode_grammar`, penalty P nats, floor after `f`). `--inside P` also puts a
+suffix `+gP[fF][bB]` (`conv+g2`, `conv+g2f0.2`, `conv+g2b0`, `conv-t40+g2`) the same model
+under the start/stop grammar (`speech.decode_grammar`: penalty P nats, floor F and pair bonus
+B, which default to the shipped `speech.GRAMMAR_FLOOR` and `GRAMMAR_BONUS`; the shipped
+decoder is `conv+g2`); the other methods decide each word alone. `--inside P` also puts a
 distractor word inside a share P of the demonstrations (between start and stop), where the
 grammar cannot tell a false keyword by its place alone.
 Training-set options in a method's conv params (`train_conv.DATA_KEYS`: `end_smooth`, the
@@ -207,8 +209,9 @@ def detect(audio: np.ndarray, method: str, models: dict, args) -> list[S.Word]:
     frequency warps `--warps`), "classifier-adapt" (its second pass on the track's own
     talker, `speech.adapt_to_talker` with its defaults) or "classifier-adwhole" (the same
     comparing whole words); "conv", "conv-tNN" the fold's conv model. These decide each
-    utterance alone; a suffix "+gP" or "+gPfF" (`conv+g2`) decides under the start/stop
-    grammar (`speech.decode_grammar`, penalty P, floor F)."""
+    utterance alone; a suffix "+gP[fF][bB]" (`conv+g2`) decides under the start/stop grammar
+    (`speech.decode_grammar`, penalty P, floor F, pair bonus B; F and B default to the
+    shipped ones)."""
     if "+g" in method:
         base, _, pen = method.partition("+g")
         pen, _, bonus = pen.partition("b")
@@ -219,7 +222,7 @@ def detect(audio: np.ndarray, method: str, models: dict, args) -> list[S.Word]:
         model = models[name] if name.startswith("conv") else models.get("classifier")
         return S.detect_words(audio, S.SR, model=model, grammar=float(pen),
                               grammar_floor=float(floor) if floor else S.GRAMMAR_FLOOR,
-                              grammar_bonus=float(bonus) if bonus else 0.0,
+                              grammar_bonus=float(bonus) if bonus else S.GRAMMAR_BONUS,
                               threshold=int(thr) / 100 if thr else None)
     kw = {"grammar": None}
     if method.startswith("classifier-t") and method[12:].isdigit():  # classifier-t50: 0.50
