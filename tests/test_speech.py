@@ -383,7 +383,8 @@ def test_channel_eq_moves_speech_by_the_gain_and_leaves_the_floor():
     D = rng.uniform(-5.0, 40.0, size=(50, S.N_MELS)).astype(np.float32)
     assert np.allclose(S.channel_eq(D, np.zeros(S.N_MELS)), D, atol=1e-4)
     g = S.random_channel(rng, 6.0)
-    assert np.abs(g).max() <= 12.0 and np.abs(np.diff(g)).max() < 1.5
+    # tilt + two cosines: at most 6 + 3 + 3 dB, and 0.31 + 0.48 + 0.97 dB from band to band
+    assert np.abs(g).max() <= 12.0 and np.abs(np.diff(g)).max() <= 1.77
     out = S.channel_eq(D, g)
     assert np.array_equal(out[D <= 0], D[D <= 0])
     hi = D > 30
