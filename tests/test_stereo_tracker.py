@@ -249,6 +249,48 @@ def test_track_recording_csv_round_trip(scene, tmp_path):
     assert np.allclose(shifted.p_robot - tracks[False].p_robot, off)
 
 
+def test_a_static_drop_marks_its_frames_lost_and_the_smoother_bridges_them(scene, tmp_path,
+                                                                          monkeypatch):
+    """When `_check_static` drops the trackers (forced here at a random frame), the
+    `static_frames` frames before are marked lost in both views (no raw point), the next
+    start does not restart the filter, and the smoothed track crosses the gap near the
+    ball; with `static_drop=False` those frames stay tracked."""
+    cam, path, frames, _ = scene
+    robot_T_left = make_transform(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float),
+                                  [-0.1, 0.05, 0.8])
+    out = tmp_path / "rec"
+    with RecordingWriter(out, cam, 25.0, robot_T_left, video="png") as w:
+        for left, right in frames[:50]:
+            w.add(left, right)
+    truth = apply_transform(robot_T_left, path[:50])
+    rng = np.random.default_rng()
+    fire = int(rng.integers(20, 40))
+    orig = StereoHandTracker._check_static
+
+    def forced(self, left, right, st):
+        self._calls = getattr(self, "_calls", 0) + 1
+        if self._calls == fire and self.started:    # update() of frame `fire` (start: 0)
+            self.started = False
+            self.left_tracker = self.right_tracker = None
+            self.static_restarts += 1
+            return
+        orig(self, left, right, st)
+
+    monkeypatch.setattr(StereoHandTracker, "_check_static", forced)
+    box = ((-5.0, 5.0), (-5.0, 5.0), (-5.0, 5.0))     # the static check runs with a workspace
+    tr = track_recording(out, progress=False, keep_states=False, static_frames=6,
+                         workspace=box)
+    gap = np.arange(fire - 5, fire + 1)
+    assert tr.lost_left[gap].all() and tr.lost_right[gap].all()
+    assert np.isnan(tr.p_raw_robot[gap]).all()
+    assert not tr.lost_left[fire - 6] and not tr.lost_right[fire - 6]
+    err = np.linalg.norm(tr.p_robot - truth, axis=1)
+    assert np.isfinite(err[gap]).all() and err[gap].max() < 0.03
+    kept = track_recording(out, progress=False, keep_states=False, static_frames=6,
+                           workspace=box, static_drop=False)
+    assert not kept.lost_left[gap[:-1]].any()
+
+
 def _state_at(center, cov, shape):
     from demograsp.tracking.emshift import TrackState, ellipse_box
 

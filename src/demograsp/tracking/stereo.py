@@ -2086,6 +2086,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                     pixel_sigma: float | str = "auto", filter_kw: dict | None = None,
                     init: str = "skin", workspace: tuple | str | None = "auto",
                     palm_offset: np.ndarray | str | None = "auto", back_frames: int = 75,
+                    static_drop: bool = True, static_bridge: bool = True,
                     **kw) -> HandTrack:
     """Track the hand through a recording folder (Recording.open) -> HandTrack.
 
@@ -2113,6 +2114,16 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     frames are kept in memory only until the track is hand-sized: 75 pairs are 35 MB at
     320x240, 140 MB at 640x480; 0 = off). Studio box17 320: 3.36 cm, 58 frames > 5 cm (the
     first 60 frames tracked on the fingers) -> 1.60 cm, none.
+    `static_drop`: when the trackers are dropped for sitting on something still
+    (`StereoHandTracker._check_static`, after `static_frames` such frames in a row), those
+    frames are marked lost in both views: by the detector's own evidence they are not the
+    hand's. `static_bridge`: a new start within a second then does not restart the filter,
+    so the smoother carries the hand from the last good frame across the gap to it. Studio
+    bottle18 640 (twice the track stayed on the table / bottle while the hand moved on, up to
+    28 cm off): on the frames tracked before, 4.28 -> 2.36 cm RMSE (3.68 without the bridge:
+    the filter coasts on the stuck track's velocity); on the frames both views
+    now track (12 fewer) 4.28 -> 1.93 cm, 17 -> 6 frames > 5 cm; the other 26 studio
+    recordings have no static restart and are unchanged (filter seed 0).
     Other keywords go to `StereoHandTracker`. The filter is fed `left_measured` /
     `right_measured` (the pair actually used; the tracked centres lx, ly / rx, ry stay in
     the CSV as they were).
@@ -2179,6 +2190,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             states_l[i], states_r[i] = st.left, st.right
 
     bar = _progress(n, progress, str(path))
+    bridge, dropped, dropped_at = False, False, -1
     for i, _t, left, right in rec.frames():
         if i >= n:
             break
@@ -2195,11 +2207,16 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                 continue
             else:
                 st = tracker.start(list(recent_l), list(recent_r))
-            restarts[i] = st.started
+            # after a static drop the smoother bridges the dropped frames from the last good
+            # one (the track was the hand's until it stuck) instead of restarting, when the
+            # new track starts within a second
+            restarts[i] = st.started and not (bridge and i - dropped_at <= rec.fps)
+            bridge = bridge and not st.started
             back.clear()                # a new track: nothing before it to track again
         else:
-            regrows = tracker.regrows
+            regrows, statics = tracker.regrows, tracker.static_restarts
             st = tracker.update(left, right)
+            dropped = static_drop and tracker.static_restarts != statics
             if tracker.regrows != regrows:
                 # new trackers on the whole hand: the frames since the start were tracked on
                 # part of it; track them again backwards from here with the new trackers
@@ -2208,6 +2225,13 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                 back.clear()
         if st.started:
             record(i, st)
+        if dropped:
+            # the track sat on something still for the last static_frames frames (this one
+            # included): their points are not the hand's
+            a = max(0, i - tracker.static_frames + 1)
+            lost_l[a:i + 1] = lost_r[a:i + 1] = True
+            Praw[a:i + 1] = np.nan
+            bridge, dropped, dropped_at = static_bridge, False, i
         if back_frames > 0 and tracker.started and tracker.regrow_area > 0 \
                 and not tracker._hand_sized:
             back.append((i, left, right))
