@@ -380,14 +380,14 @@ def test_channel_eq_moves_speech_by_the_gain_and_leaves_the_floor():
     stays; well above it (speech dominates) the energy moves by the gain; the random channel
     is smooth and within its range."""
     rng = np.random.default_rng()
-    D = rng.uniform(-5.0, 40.0, size=(50, S.N_MELS)).astype(np.float32)
+    D = rng.uniform(-5.0, 60.0, size=(50, S.N_MELS)).astype(np.float32)
     assert np.allclose(S.channel_eq(D, np.zeros(S.N_MELS)), D, atol=1e-4)
     g = S.random_channel(rng, 6.0)
     # tilt + two cosines: at most 6 + 3 + 3 dB, and 0.31 + 0.48 + 0.97 dB from band to band
     assert np.abs(g).max() <= 12.0 and np.abs(np.diff(g)).max() <= 1.77
     out = S.channel_eq(D, g)
     assert np.array_equal(out[D <= 0], D[D <= 0])
-    hi = D > 30
+    hi = D > 45          # speech 30 000 x the noise: even 12 dB down it still dominates
     assert np.allclose((out - D)[hi], np.broadcast_to(g, D.shape)[hi], atol=0.02)
     up = np.broadcast_to(g > 0, D.shape) & (D > 0)
     assert np.all(out[up] >= D[up] - 1e-4)
