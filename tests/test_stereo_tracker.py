@@ -214,15 +214,20 @@ def test_track_back_follows_the_frames_before_a_restart_backwards(scene):
     assert np.array_equal(tr.left_tracker.state_.center, c0)    # the original is untouched
     assert _track_back(tr, deque(), lambda j, st: None) == 0
 
-def test_track_recording_csv_round_trip(scene, tmp_path):
+def _ball_recording(scene, folder, n: int):
+    """The first n frames of the ball scene written as a recording folder (25 fps, PNG), and
+    the ball's true path in its robot frame."""
     cam, path, frames, _ = scene
     robot_T_left = make_transform(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float),
                                   [-0.1, 0.05, 0.8])
-    out = tmp_path / "rec"
-    with RecordingWriter(out, cam, 25.0, robot_T_left, video="png") as w:
-        for left, right in frames[:40]:
+    with RecordingWriter(folder, cam, 25.0, robot_T_left, video="png") as w:
+        for left, right in frames[:n]:
             w.add(left, right)
-    truth = apply_transform(robot_T_left, path[:40])
+    return folder, apply_transform(robot_T_left, path[:n])
+
+
+def test_track_recording_csv_round_trip(scene, tmp_path):
+    out, truth = _ball_recording(scene, tmp_path / "rec", 40)
     tracks = {}
     for raw in (True, False):
         tr = track_recording(out, raw=raw, progress=False)
@@ -255,14 +260,7 @@ def test_a_static_drop_marks_its_frames_lost_and_the_smoother_bridges_them(scene
     `static_frames` frames before are marked lost in both views (no raw point), the next
     start does not restart the filter, and the smoothed track crosses the gap near the
     ball; with `static_drop=False` those frames stay tracked."""
-    cam, path, frames, _ = scene
-    robot_T_left = make_transform(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float),
-                                  [-0.1, 0.05, 0.8])
-    out = tmp_path / "rec"
-    with RecordingWriter(out, cam, 25.0, robot_T_left, video="png") as w:
-        for left, right in frames[:50]:
-            w.add(left, right)
-    truth = apply_transform(robot_T_left, path[:50])
+    out, truth = _ball_recording(scene, tmp_path / "rec", 50)
     rng = np.random.default_rng()
     fire = int(rng.integers(20, 40))
     orig = StereoHandTracker._check_static
