@@ -167,3 +167,12 @@ def test_segment_cli_notes_each_word_the_grammar_heard_differently(tmp_path, cap
     changed = sorted({t for _, t in words["2"] ^ words["0"]})
     assert len(changed) == len(noted)
     assert np.allclose(changed, sorted(noted), atol=0.3)
+
+
+@pytest.mark.parametrize("bad", [{"penalty": -1.0}, {"pair_bonus": -0.5}, {"floor": 1.0}])
+def test_meaningless_grammar_settings_are_refused(bad):
+    from demograsp.errors import ConfigError
+
+    P = _probs([{"start": 0.9}, {"stop": 0.9}])
+    with pytest.raises(ConfigError, match="start/stop grammar"):
+        S.decode_grammar(_segs(2), P, CLASSES, ("start", "stop"), **bad)

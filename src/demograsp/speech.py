@@ -1165,6 +1165,9 @@ def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *
     `pair_intervals`), drops a weak keyword that breaks it and takes a weak one (q >= floor)
     that mends it. Nothing is silent: each decision that differs from the per-utterance
     rule is appended to `notes` (when a list is given) with its time and probability."""
+    if not (penalty >= 0 and pair_bonus >= 0 and 0 <= floor < 1):
+        raise ConfigError(f"start/stop grammar: penalty ({penalty}) and pair bonus "
+                          f"({pair_bonus}) must be >= 0 nats and the floor ({floor}) in [0, 1)")
     start_w, stop_w = words
     ks = [list(classes).index(start_w), list(classes).index(stop_w)]
     groups = _utterances(segs, min_gap_s)
