@@ -2,6 +2,7 @@
 filter), the real STB pair, the filter on real motion capture, and throughput.
 
     python benchmarks/bench_stereo.py [--quick] [--json OUT] [--studio DIR] [--data DIR]
+                                      [--more-seeds A-B]
 
 Tables on stdout. Studio recordings are rendered once into --studio (cached). Trackers are
 initialised from skin detection (the product path; reported as found / not) and, to measure the
@@ -16,7 +17,8 @@ centroid (the paper), match (NCC), dense (StereoSGBM over the hand region). The 
 table runs `track_recording` as the pipeline does, with the hints a studio recording carries
 now (skin initialisation, palm offset applied), filtered vs raw, on the held-out recordings and
 six more held-out seeds (14-19, `STUDIO_MORE`), with a count per image size of the recordings
-where tracking failed outright (> 3 cm RMSE).
+where tracking failed outright (> 3 cm RMSE) and the median per object; `--more-seeds 20-25`
+adds fresh 640x480 recordings of each object for those seeds (nothing was fitted on them).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import argparse
 import glob
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -194,12 +197,30 @@ STUDIO_MORE = [("box", 14, 2), ("bottle", 15, 2), ("book", 16, 2), ("box", 17, 2
                ("bottle", 18, 2), ("book", 19, 2)]
 
 
-def studio_recordings(root: Path, quick: bool, specs: list | None = None
-                      ) -> list[tuple[str, Path, tuple[int, int]]]:
+def more_seeds(text: str | None) -> list[tuple[str, int, int]]:
+    """`--more-seeds A-B` -> (object, seed, 2 demos) for box, bottle and book at each seed."""
+    if not text:
+        return []
+    a, _, b = text.partition("-")
+    try:
+        lo, hi = int(a), int(b or a)
+    except ValueError:
+        raise SystemExit(f"--more-seeds: expected A-B (e.g. 20-25), got {text!r}") from None
+    if not 0 <= lo <= hi:
+        raise SystemExit(f"--more-seeds: expected 0 <= A <= B, got {text!r}")
+    taken = {s for _o, s, _d in STUDIO_FULL + STUDIO_CALIB + STUDIO_MORE}
+    if taken & set(range(lo, hi + 1)):
+        raise SystemExit(f"--more-seeds {text}: seeds {sorted(taken)} are already used "
+                         "(calibration or the fixed held-out set)")
+    return [(obj, seed, 2) for seed in range(lo, hi + 1) for obj in ("box", "bottle", "book")]
+
+
+def studio_recordings(root: Path, quick: bool, specs: list | None = None,
+                      sizes: tuple | None = None) -> list[tuple[str, Path, tuple[int, int]]]:
     from demograsp.synth.studio import render_recording
 
     out = []
-    for size in ((640, 480),) if quick else ((320, 240), (640, 480)):
+    for size in sizes or (((640, 480),) if quick else ((320, 240), (640, 480))):
         for obj, seed, demos in (specs or (STUDIO_QUICK if quick else STUDIO_FULL)):
             name = f"{obj}{seed}_d{demos}_{size[0]}"
             path = root / name
@@ -319,10 +340,11 @@ def _calibration_offsets(calib: list) -> dict:
     return {k: np.nanmedian(np.concatenate(v), axis=0) for k, v in diffs.items()}
 
 
-def bench_product(root: Path, quick: bool) -> dict:
+def bench_product(root: Path, quick: bool, extra: list | None = None) -> dict:
     """The shipped path: `track_recording` with the hints a studio recording carries now
     (`studio_tracking_hints`: pairing, palm offset, workspace), skin initialisation, filtered
-    vs raw (the raw points get the same palm offset)."""
+    vs raw (the raw points get the same palm offset). `extra`: more (object, seed, demos)
+    recordings at 640x480 (`--more-seeds`)."""
     from demograsp.recording import Recording
     from demograsp.synth.studio import studio_tracking_hints
     from demograsp.tracking.stereo import hint_tracker_kwargs
@@ -337,6 +359,8 @@ def bench_product(root: Path, quick: bool) -> dict:
     recs = studio_recordings(root, quick)
     if not quick:
         recs += studio_recordings(root, quick, STUDIO_MORE)
+    if extra:
+        recs += studio_recordings(root, quick, extra, sizes=((640, 480),))
     for name, path, _size in recs:
         rec = Recording.open(path)
         f = rec.truth().frames
@@ -382,6 +406,16 @@ def bench_product(root: Path, quick: bool) -> dict:
               f"{summary['median_rmse_cm']:.2f} cm; <= 1 cm {summary['at_most_1cm']}, "
               f"> 1.5 cm {summary['over_1_5cm']}, > 3 cm (tracking failed) "
               f"{summary['over_3cm']}")
+        # the objects differ (the hand curls round the bottle): a median per object
+        by_obj = {}
+        for n, _p, s in recs:
+            if s[0] == size:
+                by_obj.setdefault(re.match(r"[a-z]+", n).group(), []).append(
+                    out[n]["filtered_seeds"]["rmse_cm"])
+        out[f"by_object_{size}"] = {o: {"recordings": len(v), "median_rmse_cm":
+                                        float(np.median(v))} for o, v in by_obj.items()}
+        print(f"{size} wide, median filtered RMSE by object: " + ", ".join(
+            f"{o} {np.median(v):.2f} cm ({len(v)})" for o, v in sorted(by_obj.items())))
     return out
 
 
@@ -447,7 +481,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--studio", default="/tmp/demograsp_bench_stereo",
                     help="folder for (cached) studio recordings")
     ap.add_argument("--data", default=None, help="data folder (default /work/shared/data)")
+    ap.add_argument("--more-seeds", metavar="A-B", default=None,
+                    help="also run the shipped path on fresh 640x480 recordings of box, bottle "
+                         "and book for each seed A..B (e.g. 20-25; rendered once into --studio)")
     args = ap.parse_args(argv)
+    extra = more_seeds(args.more_seeds)           # a bad range fails before the long runs
     cv2.setNumThreads(1)
     data = data_dir(args)
     root = Path(args.studio)
@@ -457,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
     res["stb"] = bench_stb(data)
     res["mocap_filter"] = bench_mocap(data, args.quick)
     res["studio"] = bench_studio(root, args.quick)
-    res["product"] = bench_product(root, args.quick)
+    res["product"] = bench_product(root, args.quick, extra)
     res["throughput"] = bench_throughput(root, args.quick)
     if args.json:
         from demograsp.io import write_json
