@@ -51,6 +51,12 @@ rest pose differs between recordings); an offset predicted from the dense cloud'
 Most of that spread was not pose but where the tracker's ellipse sat on the hand (the
 weighted centre of its region follows it); `hand_point="segment"` (the studio's hint) takes
 the whole hand segment's centre instead (`segment_hand_point`).
+What the segment centre still misses is not an offset: with the true hand orientation one
+hand-frame offset leaves 2.3 cm per frame (per object and phase 2.1), mostly slow, as the
+parts of the hand in view change. A fit of the hand model to the segment cloud
+(benchmarks/bench_palm_fit.py, a feasibility run that starts from the true pose) holds the
+palm to 0.4-0.5 cm median per frame against 1.0-1.4 cm here. It still swaps orientation on a
+bottle grasp, and it is not part of the tracker.
 """
 
 from __future__ import annotations
