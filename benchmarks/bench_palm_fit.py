@@ -22,6 +22,18 @@ lowest residual. Each fitted run starts from the TRUE pose of its first frame (a
 real start needs an orientation search). So this measures whether the fit can hold a palm
 once it has one. It is not a shippable tracker: ~200 ms a frame with 9 postures.
 
+Cold starts were measured with a side script on the same captures (12 frames of each of six
+recordings). The starts were the cloud's principal frame under 4 sign flips x 4 turns, times
+the 9 postures, with 8 iterations each, keeping the lowest residual.
+- The orientation came out right (< 20 degrees) on 64 of 72 frames; the misses were grasps.
+- The palm was 2.2-2.8 cm off (median per recording). The true pose's basin has the lower
+  residual (0.29-0.31 against 0.40-0.46 cm), so the cost tells the basins apart, and the
+  search missed the true one.
+- With starts at 0, +-1.5 and +-3 cm along the viewing ray (box30, true posture), the error
+  fell to 1.17 cm median.
+The next step is a search or cost that finds that basin: point-to-plane ICP, or the
+silhouettes in both views.
+
     python benchmarks/bench_palm_fit.py [--seeds 30-31] [--objects box,bottle,book]
                                         [--posture candidates|true] [--json OUT]
 """
