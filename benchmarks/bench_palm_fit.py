@@ -31,8 +31,9 @@ the 9 postures, with 8 iterations each, keeping the lowest residual.
   search missed the true one.
 - With starts at 0, +-1.5 and +-3 cm along the viewing ray (box30, true posture), the error
   fell to 1.17 cm median.
-The next step is a search or cost that finds that basin: point-to-plane ICP, or the
-silhouettes in both views.
+Point-to-plane ICP from the same starts was no better: 1.49 cm on box30, 1.25 cm on book31.
+The next step is a search or cost that finds that basin, for example the silhouettes in both
+views.
 
     python benchmarks/bench_palm_fit.py [--seeds 30-31] [--objects box,bottle,book]
                                         [--posture candidates|true] [--json OUT]
