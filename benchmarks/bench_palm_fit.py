@@ -35,7 +35,7 @@ Point-to-plane ICP from the same starts was no better: 1.49 cm on box30, 1.25 cm
 The next step is a search or cost that finds that basin, for example the silhouettes in both
 views.
 
-    python benchmarks/bench_palm_fit.py [--seeds 30-31] [--objects box,bottle,book]
+    python benchmarks/bench_palm_fit.py [--quick] [--seeds 30-31] [--objects box,bottle,book]
                                         [--posture candidates|true] [--json OUT]
 """
 
@@ -252,16 +252,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--studio", default="/tmp/demograsp_bench_stereo",
                     help="folder for (cached) studio recordings")
     ap.add_argument("--json", metavar="OUT")
+    ap.add_argument("--quick", action="store_true", help="one recording (the first seed's box)")
     args = ap.parse_args(argv)
     m = re.fullmatch(r"(\d+)(?:-(\d+))?", args.seeds)
     if not m:
         raise SystemExit(f"--seeds: expected A-B, got {args.seeds!r}")
     lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
     objects = [o for o in args.objects.split(",") if o]
+    if args.quick:
+        hi, objects = lo, objects[:1]
     from demograsp.synth.studio import render_recording
 
+    import cv2
+
+    cv2.setNumThreads(1)
+    # anchor: BGR->HSV of one 640x480 frame, timed in the same run (the machine is shared)
+    frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    t0 = time.perf_counter()
+    for _ in range(200):
+        cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+    anchor_ms = (time.perf_counter() - t0) / 200 * 1000
     root = Path(args.studio)
-    res: dict = {"posture": args.posture}
+    res: dict = {"posture": args.posture, "anchor_bgr2hsv_ms": anchor_ms}
     rng = np.random.default_rng(0)
     print(f"## Palm from a hand-model fit (posture {args.posture}; oracle start of each run) vs "
           "the shipped segment centre + offset, per frame, 640x480, before the filter")
@@ -276,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
                 render_recording(path, object=obj, demos=2, seed=seed, size=(640, 480),
                                  progress=False)
             r = evaluate(path, obj, seed, 2, args.posture, rng)
+            r["ms_per_frame_x_anchor"] = r["ms_per_frame"] / anchor_ms
             res[name] = r
             ph = "  ".join(f"{k} {v['fit_rmse_cm']:.2f}/{v['shipped_rmse_cm']:.2f}"
                            for k, v in r["phases"].items())
@@ -284,7 +297,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['rot_err_median_deg']:>7.1f} {r['rot_err_over_30deg']:>6} "
                   f"{r['ms_per_frame']:>6.0f}   {ph}", flush=True)
     print("(cm against the studio's palm centre, frames where both views track; rot: the fit's "
-          "orientation against the true hand axes)")
+          f"orientation against the true hand axes; ms/fr: the fit alone, the anchor BGR->HSV "
+          f"{anchor_ms:.3f} ms in this run)")
     if args.json:
         from demograsp.io import write_json
         write_json(args.json, res)
