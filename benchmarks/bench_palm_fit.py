@@ -191,6 +191,10 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str,
     cap, tr = capture(path)
     n = len(tr)
     state = plan_recording(obj, demos, seed).timeline.evaluate(np.arange(n) / rec.fps)
+    f = rec.truth().frames
+    if np.abs(state["pos"] - np.c_[f["x"], f["y"], f["z"]]).max() > 1e-6:
+        raise SystemExit(f"{path}: the studio plan of {obj} seed {seed} does not give this "
+                         "recording's truth (rendered with other settings?)")
     truth = (state["pos"] - Tr[:3, 3]) @ Tr[:3, :3]            # robot -> left camera frame
     rot = np.einsum("ji,njk->nik", Tr[:3, :3], state["rot"])   # hand axes, left frame
     model, data = hand_model()
