@@ -32,8 +32,11 @@ the 9 postures, with 8 iterations each, keeping the lowest residual.
 - With starts at 0, +-1.5 and +-3 cm along the viewing ray (box30, true posture), the error
   fell to 1.17 cm median.
 Point-to-plane ICP from the same starts was no better: 1.49 cm on box30, 1.25 cm on book31.
-The next step is a search or cost that finds that basin, for example the silhouettes in both
-views.
+A denser search does find the basin: 16 orientations x 5 depths x 3 x 3 shifts across the
+view (+-2 cm along the cloud's major axis, +-1.5 cm across it), 6 iterations each, then 30
+from the best (true posture, 4 frames each of box30 and book31). The palm error was
+0.33-0.89 cm, median 0.46 / 0.47, at the true basin's residual. It costs about 4 s once per
+start. So a cold start is a matter of search.
 
     python benchmarks/bench_palm_fit.py [--quick] [--seeds 30-31] [--objects box,bottle,book]
                                         [--posture candidates|true] [--json OUT]
