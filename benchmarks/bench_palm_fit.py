@@ -1,5 +1,5 @@
-"""Feasibility benchmark (issue 4): the palm centre from fitting the hand model to the segment
-cloud, against the shipped segment centre + palm offset, per frame and before the filter.
+"""Benchmark (issue 4): the palm centre from fitting the hand model to the segment cloud,
+against the shipped segment centre + palm offset, before and after the filter.
 
 Why: at 640x480 the shipped track is at 1.28 cm median RMSE on 27 held-out studio recordings
 (bench_stereo.py), and the offset models of the segment centre are at their end. With the TRUE
@@ -8,38 +8,53 @@ phase 2.1 cm. Most of it changes slowly, with the parts of the hand that can be 
 fit sees which parts those are.
 
 What runs: each studio recording is tracked as shipped (`track_recording`, studio hints, skin
-initialisation). A measurement hook on `StereoHandTracker._palm_offset` keeps each frame's
-segment cloud and changes nothing. Then, per frame where both views track:
+initialisation). Measurement hooks on `StereoHandTracker._palm_offset` and `filter_centres`
+keep each frame's segment cloud and the filter's inputs, and change nothing. Then, per frame
+where both views track:
 - the studio hand (`synth.hand.hand_mjcf`, posed with MuJoCo) is sampled on its surface;
 - its camera-facing side is fitted to the cloud by trimmed point-to-point ICP (Kabsch, the
   best 80 % of the matches, 12 iterations);
 - each fit starts from the last frame's pose, moved with the segment centre;
+- the fit keeps the lowest residual over 9 candidate postures (the open hand and the four grasp
+  types at apertures 0.5 and 1), or the studio's own joint angles with `--posture true` (an
+  oracle);
 - the fitted model's origin is the palm centre.
 
-Posture `--posture true` uses the studio's own joint angles (an oracle). `candidates` (the
-default) fits the open hand and the four grasp types at apertures 0.5 and 1 and keeps the
-lowest residual. Each fitted run starts from the TRUE pose of its first frame (an oracle; a
-real start needs an orientation search). So this measures whether the fit can hold a palm
-once it has one. It is not a shippable tracker: ~200 ms a frame with 9 postures.
+The first frame of each run (after a loss) is started in one of two ways.
+- `--start search` (the default): a search from the cloud's principal frame. The starts are
+  4 sign flips x 4 turns about its minor axis, 5 depths along the viewing ray (+-3 cm), and
+  3 x 3 shifts across it (+-2 cm along the major axis, +-1.5 cm across it), for the open hand
+  and the cylindrical and spherical pre-shapes at 0.5. Each start gets 4 iterations; the best
+  gets 20 more for each candidate posture.
+- `--start truth`: the true pose (an oracle).
+The fitted palms, projected into both views, replace the filter's measurements, and the
+shipped particle filter + smoother runs on them (3 filter seeds, as bench_stereo).
 
-Cold starts were measured with a side script on the same captures (12 frames of each of six
-recordings). The starts were the cloud's principal frame under 4 sign flips x 4 turns, times
-the 9 postures, with 8 iterations each, keeping the lowest residual.
-- The orientation came out right (< 20 degrees) on 64 of 72 frames; the misses were grasps.
-- The palm was 2.2-2.8 cm off (median per recording). The true pose's basin has the lower
-  residual (0.29-0.31 against 0.40-0.46 cm), so the cost tells the basins apart, and the
-  search missed the true one.
-- With starts at 0, +-1.5 and +-3 cm along the viewing ray (box30, true posture), the error
-  fell to 1.17 cm median.
-Point-to-plane ICP from the same starts was no better: 1.49 cm on box30, 1.25 cm on book31.
-A denser search does find the basin: 16 orientations x 5 depths x 3 x 3 shifts across the
-view (+-2 cm along the cloud's major axis, +-1.5 cm across it), 6 iterations each, then 30
-from the best (true posture, 4 frames each of box30 and book31). The palm error was
-0.33-0.89 cm, median 0.46 / 0.47, at the true basin's residual. It costs about 4 s once per
-start. So a cold start is a matter of search.
+Measured with a side script on the same captures, cold starts without the translation search
+(principal frame x 16 orientations x 9 postures, 8 iterations) got the orientation right on 64
+of 72 frames but left the palm 2.2-2.8 cm off. That was in a basin of higher residual than the
+true pose's (0.40-0.46 against 0.29-0.31 cm). Point-to-plane ICP did no better (1.25-1.49 cm
+with depth starts). The translation search finds the true basin (0.33-0.89 cm, median 0.46 on
+8 frames).
+
+Measured, `--start search`, the nine held-out 640 recordings of bench_stereo (1/3/4 and
+14-19), filtered RMSE cm fit / shipped:
+- box1 0.79 / 1.10, book19 0.76 / 1.28, box17 1.22 / 1.26;
+- book4 0.98 / 0.65, book16 1.90 / 1.10, bottle3 2.48 / 1.03, box14 2.45 / 1.37, bottle15
+  2.00 / 1.62, bottle18 2.05 / 1.96;
+- median 1.90 against 1.26.
+Before the filter, the fit's median per frame is 0.56-0.87 cm (book16 1.96). But it loses the
+pose for runs of frames, in a wrong basin after a fast move or an occlusion (bottle3 45.7,
+box14 42.3, bottle15 28.7 frames > 5 cm), and the warm start never leaves that basin. The
+fresh seeds 30-31 with the true start looked better: 0.42-0.70 cm per frame on 4 of 6,
+against 1.13-1.46 shipped.
+
+Not a shippable tracker yet. It needs a way out of a wrong basin (a re-search when the
+residual rises, several hypotheses carried along). It takes ~250-430 ms a frame with 9
+postures (the shipped pairs take ~10 ms), and several seconds per start.
 
     python benchmarks/bench_palm_fit.py [--quick] [--seeds 30-31] [--objects box,bottle,book]
-                                        [--posture candidates|true] [--json OUT]
+        [--recordings NAME,...] [--start search|truth] [--posture candidates|true] [--json OUT]
 """
 
 from __future__ import annotations
@@ -159,7 +174,8 @@ def capture(path: Path) -> tuple[dict, object]:
     from demograsp.synth.studio import studio_tracking_hints
 
     cur, cap = {"i": -1}, {}
-    frames, palm_offset = Recording.frames, S.StereoHandTracker._palm_offset
+    frames, palm_offset, filt = Recording.frames, S.StereoHandTracker._palm_offset, \
+        S.filter_centres
 
     def frames_hook(self, *a, **k):
         for item in frames(self, *a, **k):
@@ -172,19 +188,57 @@ def capture(path: Path) -> tuple[dict, object]:
                          "pts": None if points is None else np.asarray(points, float)}
         return off
 
+    def filter_hook(*a, **k):
+        cap["filter"] = (a, k)
+        return filt(*a, **k)
+
     h = studio_tracking_hints()
     Recording.frames, S.StereoHandTracker._palm_offset = frames_hook, offset_hook
+    S.filter_centres = filter_hook
     try:
         tr = S.track_recording(path, progress=False, keep_states=False,
                                palm_offset=np.asarray(h["palm_offset_left"], float),
                                **S.hint_tracker_kwargs(h))
     finally:
         Recording.frames, S.StereoHandTracker._palm_offset = frames, palm_offset
+        S.filter_centres = filt
     return cap, tr
 
 
-def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str,
+def _turn(k: int) -> np.ndarray:
+    c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+FLIPS = [np.diag(v) for v in ([1.0, 1, 1], [-1.0, -1, 1], [-1.0, 1, -1], [1.0, -1, -1])]
+
+
+def search_start(cloud: np.ndarray, p: np.ndarray, axes: np.ndarray, starts: list,
+                 cands: dict) -> tuple[np.ndarray, np.ndarray, float]:
+    """A cold start: ICP from the cloud's principal frame `axes` under 16 orientations, 5
+    depths and 3 x 3 shifts for each model in `starts` (4 iterations each); the best refined
+    with every candidate posture (20 iterations), the lowest residual kept."""
+    u = p / np.linalg.norm(p)
+    best = None
+    for Pm, Nm in starts:
+        for F in FLIPS:
+            for k in range(4):
+                R0 = axes @ F @ _turn(k)
+                c0 = p - R0 @ Pm.mean(0)
+                for dd in (-0.03, -0.015, 0.0, 0.015, 0.03):
+                    for dx in (-0.02, 0.0, 0.02):
+                        for dy in (-0.015, 0.0, 0.015):
+                            r = icp(cloud, Pm, Nm, R0,
+                                    c0 + dd * u + axes[:, 0] * dx + axes[:, 1] * dy, iters=4)
+                            if best is None or r[2] < best[2]:
+                                best = r
+    return min((icp(cloud, Pm, Nm, best[0], best[1], iters=20) for Pm, Nm in cands.values()),
+               key=lambda f: f[2])
+
+
+def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str, start: str,
              rng: np.random.Generator) -> dict:
+    import demograsp.tracking.stereo as S
     from demograsp.recording import Recording
     from demograsp.synth import hand as HM
     from demograsp.synth.studio import plan_recording
@@ -195,7 +249,8 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str,
     n = len(tr)
     state = plan_recording(obj, demos, seed).timeline.evaluate(np.arange(n) / rec.fps)
     f = rec.truth().frames
-    if np.abs(state["pos"] - np.c_[f["x"], f["y"], f["z"]]).max() > 1e-6:
+    truth_robot = np.c_[f["x"], f["y"], f["z"]]
+    if np.abs(state["pos"] - truth_robot).max() > 1e-6:
         raise SystemExit(f"{path}: the studio plan of {obj} seed {seed} does not give this "
                          "recording's truth (rendered with other settings?)")
     truth = (state["pos"] - Tr[:3, 3]) @ Tr[:3, :3]            # robot -> left camera frame
@@ -205,8 +260,10 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str,
     for gt in ("cylindrical", "spherical", "pinch", "lateral"):
         for a in (0.5, 1.0):
             cands[f"{gt}{a}"] = model_points(model, data, HM.preshape(gt, np.array([a]))[0], rng)
+    starts = [cands[k] for k in ("open", "cylindrical0.5", "spherical0.5")]
     both = ~tr.lost_left & ~tr.lost_right
-    rows, R, t, p_last = [], None, None, None
+    fit = np.full((n, 3), np.nan)
+    rows, R, t, p_last, n_starts = [], None, None, None, 0
     t0 = time.perf_counter()
     for i in range(n):
         c = cap.get(i)
@@ -216,15 +273,24 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str,
             continue
         cloud = c["pts"][rng.choice(len(c["pts"]), min(400, len(c["pts"])), replace=False)]
         if R is None:
-            R, t = rot[i].copy(), truth[i].copy()                  # oracle start of a run
+            if start == "truth":
+                R, t = rot[i].copy(), truth[i].copy()              # oracle start of a run
+            else:
+                axes = S.principal_frame(np.cov(c["pts"].T), c["p"] / np.linalg.norm(c["p"]),
+                                         min_ratio=S.HAND_AXES_RATIO)
+                if not np.all(np.isfinite(axes)):
+                    continue                                       # a round cloud: wait
+                R, t, _res = search_start(cloud, c["p"], axes, starts, cands)
+            n_starts += 1
         else:
             t = t + (c["p"] - p_last)                              # move with the segment
-        if posture == "true":
-            R, t, res = icp(cloud, *model_points(model, data, state["posture"][i], rng), R, t)
-        else:
-            R, t, res = min((icp(cloud, Pm, Nm, R, t) for Pm, Nm in cands.values()),
-                            key=lambda f: f[2])
+            if posture == "true":
+                R, t, _res = icp(cloud, *model_points(model, data, state["posture"][i], rng), R, t)
+            else:
+                R, t, _res = min((icp(cloud, Pm, Nm, R, t) for Pm, Nm in cands.values()),
+                                 key=lambda f: f[2])
         p_last = c["p"].copy()
+        fit[i] = t
         shipped = c["p"] + (c["off"] if c["off"] is not None else 0.0)
         ang = np.degrees(np.arccos(np.clip((np.trace(R.T @ rot[i]) - 1) / 2, -1.0, 1.0)))
         rows.append((np.linalg.norm(t - truth[i]), np.linalg.norm(shipped - truth[i]), ang,
@@ -238,10 +304,29 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str,
     def rms(e):
         return float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
 
-    out = {"frames": len(rows), "fit_rmse_cm": rms(e_fit), "fit_median_cm": float(np.median(e_fit)),
+    # the filter on the fitted palms (projected into both views) and on the shipped inputs
+    a, k = cap["filter"]
+    a = list(a)
+    ml, mr = np.array(a[1], float), np.array(a[2], float)
+    ok = np.all(np.isfinite(fit), axis=1)
+    ml[ok], mr[ok] = rec.camera.project(fit[ok], "left"), rec.camera.project(fit[ok], "right")
+    filtered: dict = {"fit": [], "shipped": []}
+    for fs in range(3):
+        for name, args, off in (("fit", [a[0], ml, mr] + a[3:], 0.0),
+                                ("shipped", list(cap["filter"][0]), tr.offset)):
+            P, _c, _i = S.filter_centres(*args, **{**k, "seed": fs})
+            e = np.linalg.norm(P + off - truth_robot, axis=1) * 100
+            m = both & np.isfinite(e)
+            filtered[name].append((rms(e[m]), float(e[m].max()), int(np.sum(e[m] > 5))))
+    out = {"frames": len(rows), "fitted_frames": int(ok.sum()), "starts": n_starts,
+           "fit_rmse_cm": rms(e_fit), "fit_median_cm": float(np.median(e_fit)),
            "shipped_rmse_cm": rms(e_ship), "shipped_median_cm": float(np.median(e_ship)),
            "rot_err_median_deg": float(np.median(ang)), "rot_err_over_30deg": int(np.sum(ang > 30)),
            "ms_per_frame": 1000 * secs / max(len(rows), 1), "phases": {}}
+    for name, v in filtered.items():
+        out[f"filtered_{name}"] = {"rmse_cm": float(np.mean([x[0] for x in v])),
+                                   "max_cm": float(np.mean([x[1] for x in v])),
+                                   "over_5cm": float(np.mean([x[2] for x in v]))}
     for ph in ("rest", "reach", "grasp", "retreat"):
         m = phase == ph
         if m.any():
@@ -255,22 +340,34 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", default="30-31", help="studio seeds A-B (default 30-31)")
     ap.add_argument("--objects", default="box,bottle,book")
+    ap.add_argument("--recordings", default=None, metavar="NAME,...",
+                    help="studio recordings by name instead (e.g. box1_d1_640,bottle3_d2_640)")
+    ap.add_argument("--start", choices=("search", "truth"), default="search")
     ap.add_argument("--posture", choices=("candidates", "true"), default="candidates")
     ap.add_argument("--studio", default="/tmp/demograsp_bench_stereo",
                     help="folder for (cached) studio recordings")
     ap.add_argument("--json", metavar="OUT")
-    ap.add_argument("--quick", action="store_true", help="one recording (the first seed's box)")
+    ap.add_argument("--quick", action="store_true", help="one recording (the first one)")
     args = ap.parse_args(argv)
-    m = re.fullmatch(r"(\d+)(?:-(\d+))?", args.seeds)
-    if not m:
-        raise SystemExit(f"--seeds: expected A-B, got {args.seeds!r}")
-    lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
-    objects = [o for o in args.objects.split(",") if o]
+    specs = []
+    if args.recordings:
+        for name in args.recordings.split(","):
+            m = re.fullmatch(r"([a-z]+)(\d+)_d(\d+)_(\d+)", name)
+            if not m:
+                raise SystemExit(f"--recordings: {name!r} is not a studio name like box1_d1_640")
+            specs.append((m.group(1), int(m.group(2)), int(m.group(3)), int(m.group(4))))
+    else:
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", args.seeds)
+        if not m:
+            raise SystemExit(f"--seeds: expected A-B, got {args.seeds!r}")
+        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+        specs = [(obj, seed, 2, 640) for seed in range(lo, hi + 1)
+                 for obj in args.objects.split(",") if obj]
     if args.quick:
-        hi, objects = lo, objects[:1]
-    from demograsp.synth.studio import render_recording
-
+        specs = specs[:1]
     import cv2
+
+    from demograsp.synth.studio import render_recording
 
     cv2.setNumThreads(1)
     # anchor: BGR->HSV of one 640x480 frame, timed in the same run (the machine is shared)
@@ -280,31 +377,39 @@ def main(argv: list[str] | None = None) -> int:
         cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
     anchor_ms = (time.perf_counter() - t0) / 200 * 1000
     root = Path(args.studio)
-    res: dict = {"posture": args.posture, "anchor_bgr2hsv_ms": anchor_ms}
+    res: dict = {"start": args.start, "posture": args.posture, "anchor_bgr2hsv_ms": anchor_ms}
     rng = np.random.default_rng(0)
-    print(f"## Palm from a hand-model fit (posture {args.posture}; oracle start of each run) vs "
-          "the shipped segment centre + offset, per frame, 640x480, before the filter")
-    print(f"{'recording':<18} {'frames':>6} {'fit rmse':>8} {'median':>7} {'shipped':>8} "
-          f"{'median':>7} {'rot med':>7} {'>30deg':>6} {'ms/fr':>6}   per phase fit/shipped rmse")
-    for seed in range(lo, hi + 1):
-        for obj in objects:
-            name = f"{obj}{seed}_d2_640"
-            path = root / name
-            if not (path / "recording.json").is_file():
-                print(f"rendering {name} ...", file=sys.stderr, flush=True)
-                render_recording(path, object=obj, demos=2, seed=seed, size=(640, 480),
-                                 progress=False)
-            r = evaluate(path, obj, seed, 2, args.posture, rng)
-            r["ms_per_frame_x_anchor"] = r["ms_per_frame"] / anchor_ms
-            res[name] = r
-            ph = "  ".join(f"{k} {v['fit_rmse_cm']:.2f}/{v['shipped_rmse_cm']:.2f}"
-                           for k, v in r["phases"].items())
-            print(f"{name:<18} {r['frames']:>6} {r['fit_rmse_cm']:>8.2f} {r['fit_median_cm']:>7.2f} "
-                  f"{r['shipped_rmse_cm']:>8.2f} {r['shipped_median_cm']:>7.2f} "
-                  f"{r['rot_err_median_deg']:>7.1f} {r['rot_err_over_30deg']:>6} "
-                  f"{r['ms_per_frame']:>6.0f}   {ph}", flush=True)
-    print("(cm against the studio's palm centre, frames where both views track; rot: the fit's "
-          f"orientation against the true hand axes; ms/fr: the fit alone, the anchor BGR->HSV "
+    print(f"## Palm from a hand-model fit (start {args.start}, posture {args.posture}) vs the "
+          "shipped segment centre + offset")
+    print(f"{'recording':<18} {'frames':>6} {'starts':>6} {'fit med':>7} {'ship med':>8} "
+          f"{'rot med':>7} {'>30deg':>6} {'fit filt':>8} {'max':>5} {'>5cm':>5} "
+          f"{'ship filt':>9} {'max':>5} {'>5cm':>5} {'ms/fr':>6}")
+    for obj, seed, demos, width in specs:
+        name = f"{obj}{seed}_d{demos}_{width}"
+        path = root / name
+        if not (path / "recording.json").is_file():
+            print(f"rendering {name} ...", file=sys.stderr, flush=True)
+            render_recording(path, object=obj, demos=demos, seed=seed,
+                             size=(width, width * 3 // 4), progress=False)
+        r = evaluate(path, obj, seed, demos, args.posture, args.start, rng)
+        r["ms_per_frame_x_anchor"] = r["ms_per_frame"] / anchor_ms
+        res[name] = r
+        ff, fsh = r["filtered_fit"], r["filtered_shipped"]
+        print(f"{name:<18} {r['frames']:>6} {r['starts']:>6} {r['fit_median_cm']:>7.2f} "
+              f"{r['shipped_median_cm']:>8.2f} {r['rot_err_median_deg']:>7.1f} "
+              f"{r['rot_err_over_30deg']:>6} {ff['rmse_cm']:>8.2f} {ff['max_cm']:>5.1f} "
+              f"{ff['over_5cm']:>5.1f} {fsh['rmse_cm']:>9.2f} {fsh['max_cm']:>5.1f} "
+              f"{fsh['over_5cm']:>5.1f} {r['ms_per_frame']:>6.0f}", flush=True)
+    done = [v for k, v in res.items() if isinstance(v, dict) and "filtered_fit" in v]
+    if done:
+        fit_med = float(np.median([v["filtered_fit"]["rmse_cm"] for v in done]))
+        ship_med = float(np.median([v["filtered_shipped"]["rmse_cm"] for v in done]))
+        res["median_filtered_rmse_cm"] = {"fit": fit_med, "shipped": ship_med}
+        print(f"median filtered RMSE over {len(done)} recordings: fit {fit_med:.2f} cm, "
+              f"shipped {ship_med:.2f} cm")
+    print("(cm against the studio's palm centre, frames where both views track; med: per frame "
+          "before the filter; filt: filtered RMSE, mean of filter seeds 0-2; rot: the fit's "
+          "orientation against the true hand axes; ms/fr: the fit alone, the anchor BGR->HSV "
           f"{anchor_ms:.3f} ms in this run)")
     if args.json:
         from demograsp.io import write_json

@@ -54,9 +54,9 @@ the whole hand segment's centre instead (`segment_hand_point`).
 What the segment centre still misses is not an offset: with the true hand orientation one
 hand-frame offset leaves 2.3 cm per frame (per object and phase 2.1), mostly slow, as the
 parts of the hand in view change. A fit of the hand model to the segment cloud
-(benchmarks/bench_palm_fit.py, a feasibility run that starts from the true pose) holds the
-palm to 0.4-0.5 cm median per frame against 1.0-1.4 cm here. It still swaps orientation on a
-bottle grasp, and it is not part of the tracker.
+(benchmarks/bench_palm_fit.py) puts the palm at 0.56-0.87 cm median per frame while it holds
+the pose. But it falls into wrong basins for runs of frames, so filtered it is worse than this
+on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). It is not part of the tracker.
 """
 
 from __future__ import annotations
