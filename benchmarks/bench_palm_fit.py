@@ -46,6 +46,8 @@ Measured, `--start search`, the nine held-out 640 recordings of bench_stereo (1/
 Before the filter, the fit's median per frame is 0.56-0.87 cm (book16 1.96). But it loses the
 pose for runs of frames, in a wrong basin after a fast move or an occlusion (bottle3 45.7,
 box14 42.3, bottle15 28.7 frames > 5 cm), and the warm start never leaves that basin. The
+wrong basins are turned hands: the orientation is > 30 degrees off on 50 frames of bottle3 and
+85 of box14. A rerun of box14 gave 3.05 cm instead of 2.45 from the point sampling alone. The
 fresh seeds 30-31 with the true start looked better: 0.42-0.70 cm per frame on 4 of 6,
 against 1.13-1.46 shipped.
 
