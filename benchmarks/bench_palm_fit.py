@@ -48,8 +48,8 @@ pose for runs of frames, in a wrong basin after a fast move or an occlusion (bot
 box14 42.3, bottle15 28.7 frames > 5 cm), and the warm start never leaves that basin. The
 wrong basins are turned hands: the orientation is > 30 degrees off on 50 frames of bottle3 and
 85 of box14. A rerun of box14 gave 3.05 cm instead of 2.45 from the point sampling alone. The
-fresh seeds 30-31 with the true start looked better: 0.42-0.70 cm per frame on 4 of 6,
-against 1.13-1.46 shipped.
+fresh seeds 30-31 with the true start looked better: 0.42-0.70 cm RMSE per frame on 3 of 6
+(book31 0.95), against 1.13-1.46 shipped.
 
 Not a shippable tracker yet. It needs a way out of a wrong basin (a re-search when the
 residual rises, several hypotheses carried along). It takes ~250-430 ms a frame with 9
@@ -68,8 +68,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def hand_model():
