@@ -65,12 +65,23 @@ import argparse
 import re
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 
-def hand_model():
+@dataclass
+class HandModel:
+    """The studio hand alone in MuJoCo, with its joints' qpos addresses in `hand.JOINTS`
+    order and its skin geoms (no nails), looked up once."""
+    model: object
+    data: object
+    qadr: np.ndarray
+    skin_geoms: list
+
+
+def hand_model() -> HandModel:
     import mujoco
 
     from demograsp.synth import hand as HM
@@ -78,7 +89,12 @@ def hand_model():
     xml = ('<mujoco><asset><material name="skin"/><material name="nail"/></asset><worldbody>'
            + HM.hand_mjcf() + "</worldbody></mujoco>")
     model = mujoco.MjModel.from_xml_string(xml)
-    return model, mujoco.MjData(model)
+    qadr = np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)]
+                     for j in HM.JOINTS])
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+             for g in range(model.ngeom)]
+    skin = [g for g, n in enumerate(names) if n.startswith("hand_") and "nail" not in n]
+    return HandModel(model, mujoco.MjData(model), qadr, skin)
 
 
 def _sample_geom(mj, model, data, g: int, n: int, rng: np.random.Generator):
@@ -115,23 +131,19 @@ def _sample_geom(mj, model, data, g: int, n: int, rng: np.random.Generator):
     return p @ R.T + data.geom_xpos[g], nrm @ R.T
 
 
-def model_points(model, data, q: np.ndarray, rng: np.random.Generator, per_m2: float = 6e4):
+def model_points(hand: HandModel, q: np.ndarray, rng: np.random.Generator,
+                 per_m2: float = 6e4):
     """The posed hand's surface (hand frame, m) and its normals: about 6 points per cm^2."""
     import mujoco as mj
 
-    from demograsp.synth import hand as HM
-
+    model, data = hand.model, hand.data
     data.qpos[:] = 0.0
-    for j, name in enumerate(HM.JOINTS):
-        data.qpos[model.jnt_qposadr[mj.mj_name2id(model, mj.mjtObj.mjOBJ_JOINT, name)]] = q[j]
+    data.qpos[hand.qadr] = q
     data.mocap_pos[0] = 0.0
     data.mocap_quat[0] = [1.0, 0.0, 0.0, 0.0]
-    mj.mj_forward(model, data)
+    mj.mj_kinematics(model, data)
     P, N = [], []
-    for g in range(model.ngeom):
-        name = mj.mj_id2name(model, mj.mjtObj.mjOBJ_GEOM, g) or ""
-        if not name.startswith("hand_") or "nail" in name:
-            continue
+    for g in hand.skin_geoms:
         s = model.geom_size[g]
         long = s[1] if model.geom_type[g] == mj.mjtGeom.mjGEOM_CAPSULE else s[0]
         area = 4 * np.pi * max(s[0], 1e-3) * (s[0] + long)
@@ -255,11 +267,11 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str, start: s
                          "recording's truth (rendered with other settings?)")
     truth = (state["pos"] - Tr[:3, 3]) @ Tr[:3, :3]            # robot -> left camera frame
     rot = np.einsum("ji,njk->nik", Tr[:3, :3], state["rot"])   # hand axes, left frame
-    model, data = hand_model()
-    cands = {"open": model_points(model, data, HM.posture_vector("open"), rng)}
+    hand = hand_model()
+    cands = {"open": model_points(hand, HM.posture_vector("open"), rng)}
     for gt in ("cylindrical", "spherical", "pinch", "lateral"):
         for a in (0.5, 1.0):
-            cands[f"{gt}{a}"] = model_points(model, data, HM.preshape(gt, np.array([a]))[0], rng)
+            cands[f"{gt}{a}"] = model_points(hand, HM.preshape(gt, np.array([a]))[0], rng)
     starts = [cands[k] for k in ("open", "cylindrical0.5", "spherical0.5")]
     both = ~tr.lost_left & ~tr.lost_right
     fit = np.full((n, 3), np.nan)
@@ -285,7 +297,7 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str, start: s
         else:
             t = t + (c["p"] - p_last)                              # move with the segment
             if posture == "true":
-                R, t, _res = icp(cloud, *model_points(model, data, state["posture"][i], rng), R, t)
+                R, t, _res = icp(cloud, *model_points(hand, state["posture"][i], rng), R, t)
             else:
                 R, t, _res = min((icp(cloud, Pm, Nm, R, t) for Pm, Nm in cands.values()),
                                  key=lambda f: f[2])
