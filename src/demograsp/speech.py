@@ -1210,6 +1210,9 @@ def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *
         prev, lab = back[u, s]
         labels[u - 1] = lab
         s = int(prev)
+    def said(L: int) -> str:
+        return "other word" if L == 0 else f"'{words[L - 1]}'"
+
     out: list[Word] = []
     for u, g in enumerate(groups):
         alone = [j for j in (0, 1) if alone_ok[u, j]]
@@ -1224,7 +1227,6 @@ def decode_grammar(segs: list[tuple[int, int]], P: np.ndarray, classes, words, *
             out.append(Word(words[j], t0, max(segs[x][1] for x in g) * HOP / SR,
                             float(q[u, j])))
         if notes is not None and lab != alone_lab:
-            said = lambda L: "other word" if L == 0 else f"'{words[L - 1]}'"   # noqa: E731
             pj = q[u, (lab or alone_lab) - 1]
             notes.append(f"{t0:.2f} s: heard as {said(lab)} rather than {said(alone_lab)} "
                          f"(p {pj:.2f}, threshold {threshold:.2f}) to keep start/stop "

@@ -2196,10 +2196,11 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             states_l[i], states_r[i] = st.left, st.right
 
     bar = _progress(n, progress, str(path))
-    bridge, dropped, dropped_at = False, False, -1
+    bridge, dropped_at = False, -1
     for i, _t, left, right in rec.frames():
         if i >= n:
             break
+        dropped = False
         recent_l.append(left)
         recent_r.append(right)
         if not tracker.started:
@@ -2237,7 +2238,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             a = max(0, i - tracker.static_frames + 1)
             lost_l[a:i + 1] = lost_r[a:i + 1] = True
             Praw[a:i + 1] = np.nan
-            bridge, dropped, dropped_at = static_bridge, False, i
+            bridge, dropped_at = static_bridge, i
         if back_frames > 0 and tracker.started and tracker.regrow_area > 0 \
                 and not tracker._hand_sized:
             back.append((i, left, right))
