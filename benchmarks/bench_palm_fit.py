@@ -53,7 +53,11 @@ fresh seeds 30-31 with the true start looked better: 0.42-0.70 cm RMSE per frame
 
 Not a shippable tracker yet. It needs a way out of a wrong basin (a re-search when the
 residual rises, several hypotheses carried along). It takes ~250-430 ms a frame with 9
-postures (the shipped pairs take ~10 ms), and several seconds per start.
+postures (the shipped pairs take ~10 ms), and several seconds per start. The tracker's own fit
+(`tracking.handfit.PalmFitter`, `StereoHandTracker(palm_fit=...)`) shares this model and its
+sampling, and is the faster, gated variant: point-to-plane, 3-4 postures a frame, a re-search
+when it leaves the segment-based palm by > 3 cm, averaged with that palm (bench_stereo.py
+--palm-fit).
 
     python benchmarks/bench_palm_fit.py [--quick] [--seeds 30-31] [--objects box,bottle,book]
         [--recordings NAME,...] [--start search|truth] [--posture candidates|true] [--json OUT]
@@ -65,101 +69,19 @@ import argparse
 import re
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
 
-@dataclass
-class HandModel:
-    """The studio hand alone in MuJoCo, with its joints' qpos addresses in `hand.JOINTS`
-    order and its skin geoms (no nails), looked up once."""
-    model: object
-    data: object
-    qadr: np.ndarray
-    skin_geoms: list
+from demograsp.tracking.handfit import hand_model, kabsch, model_points  # noqa: E402
 
 
-def hand_model() -> HandModel:
-    import mujoco
-
-    from demograsp.synth import hand as HM
-
-    xml = ('<mujoco><asset><material name="skin"/><material name="nail"/></asset><worldbody>'
-           + HM.hand_mjcf() + "</worldbody></mujoco>")
-    model = mujoco.MjModel.from_xml_string(xml)
-    qadr = np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)]
-                     for j in HM.JOINTS])
-    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
-             for g in range(model.ngeom)]
-    skin = [g for g, n in enumerate(names) if n.startswith("hand_") and "nail" not in n]
-    return HandModel(model, mujoco.MjData(model), qadr, skin)
-
-
-def _sample_geom(mj, model, data, g: int, n: int, rng: np.random.Generator):
-    """n points and outward normals on geom g's surface (world = hand frame)."""
-    typ, size = model.geom_type[g], model.geom_size[g]
-    if typ == mj.mjtGeom.mjGEOM_CAPSULE:
-        r, h = size[0], size[1]
-        z = rng.uniform(-h - r, h + r, n)
-        zc = np.clip(z, -h, h)
-        th = rng.uniform(0, 2 * np.pi, n)
-        nrm = np.c_[np.cos(th), np.sin(th), np.zeros(n)]
-        cap = np.abs(z - zc) > 0
-        v = rng.normal(size=(n, 3))
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        v[:, 2] = np.abs(v[:, 2]) * np.sign(z - zc + 1e-12)
-        nrm[cap] = v[cap]
-        p = np.c_[np.zeros(n), np.zeros(n), zc] + r * nrm
-    elif typ == mj.mjtGeom.mjGEOM_BOX:
-        p = rng.uniform(-1, 1, (n, 3))
-        ax, sg = rng.integers(0, 3, n), rng.choice([-1.0, 1.0], n)
-        p[np.arange(n), ax] = sg
-        p = p * size
-        nrm = np.zeros((n, 3))
-        nrm[np.arange(n), ax] = sg
-    elif typ == mj.mjtGeom.mjGEOM_ELLIPSOID:
-        v = rng.normal(size=(n, 3))
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        p = v * size
-        nrm = v / size
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    else:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    R = data.geom_xmat[g].reshape(3, 3)
-    return p @ R.T + data.geom_xpos[g], nrm @ R.T
-
-
-def model_points(hand: HandModel, q: np.ndarray, rng: np.random.Generator,
-                 per_m2: float = 6e4):
-    """The posed hand's surface (hand frame, m) and its normals: about 6 points per cm^2."""
-    import mujoco as mj
-
-    model, data = hand.model, hand.data
-    data.qpos[:] = 0.0
-    data.qpos[hand.qadr] = q
-    data.mocap_pos[0] = 0.0
-    data.mocap_quat[0] = [1.0, 0.0, 0.0, 0.0]
-    mj.mj_kinematics(model, data)
-    P, N = [], []
-    for g in hand.skin_geoms:
-        s = model.geom_size[g]
-        long = s[1] if model.geom_type[g] == mj.mjtGeom.mjGEOM_CAPSULE else s[0]
-        area = 4 * np.pi * max(s[0], 1e-3) * (s[0] + long)
-        p, n = _sample_geom(mj, model, data, g, max(20, int(area * per_m2)), rng)
-        P.append(p)
-        N.append(n)
-    return np.concatenate(P), np.concatenate(N)
-
-
-def kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising |R A + t - B| over matched rows."""
-    ca, cb = A.mean(0), B.mean(0)
-    U, _S, Vt = np.linalg.svd((A - ca).T @ (B - cb))
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, cb - R @ ca
+# the hand model's surface sampling, shared with the tracker's fit (`tracking.handfit`); this
+# benchmark samples it denser (about 6 points per cm^2)
+BENCH_DENSITY = 6e4
 
 
 def icp(cloud: np.ndarray, Pm: np.ndarray, Nm: np.ndarray, R: np.ndarray, t: np.ndarray,
@@ -268,10 +190,11 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str, start: s
     truth = (state["pos"] - Tr[:3, 3]) @ Tr[:3, :3]            # robot -> left camera frame
     rot = np.einsum("ji,njk->nik", Tr[:3, :3], state["rot"])   # hand axes, left frame
     hand = hand_model()
-    cands = {"open": model_points(hand, HM.posture_vector("open"), rng)}
+    cands = {"open": model_points(hand, HM.posture_vector("open"), rng, BENCH_DENSITY)}
     for gt in ("cylindrical", "spherical", "pinch", "lateral"):
         for a in (0.5, 1.0):
-            cands[f"{gt}{a}"] = model_points(hand, HM.preshape(gt, np.array([a]))[0], rng)
+            cands[f"{gt}{a}"] = model_points(hand, HM.preshape(gt, np.array([a]))[0], rng,
+                                             BENCH_DENSITY)
     starts = [cands[k] for k in ("open", "cylindrical0.5", "spherical0.5")]
     both = ~tr.lost_left & ~tr.lost_right
     fit = np.full((n, 3), np.nan)
@@ -297,7 +220,8 @@ def evaluate(path: Path, obj: str, seed: int, demos: int, posture: str, start: s
         else:
             t = t + (c["p"] - p_last)                              # move with the segment
             if posture == "true":
-                R, t, _res = icp(cloud, *model_points(hand, state["posture"][i], rng), R, t)
+                R, t, _res = icp(cloud, *model_points(hand, state["posture"][i], rng,
+                                                      BENCH_DENSITY), R, t)
             else:
                 R, t, _res = min((icp(cloud, Pm, Nm, R, t) for Pm, Nm in cands.values()),
                                  key=lambda f: f[2])
