@@ -65,3 +65,39 @@ def test_the_stereo_stage_options_matter(recording):
     e_good, _ = demo_errors(recording, good)
     e_old, _ = demo_errors(recording, old)
     assert np.median(e_good) < np.median(e_old)
+
+
+def test_palm_fit_through_the_cli_follows_the_hand(recording, tmp_path, capsys):
+    """`demograsp track REC --palm-fit 0.5`: the hand-model fit averaged into the track (the
+    rendered recording carries the studio's dense segment hints); a bad weight or a recording
+    without a segment cloud is refused with the file named."""
+    import json
+    import shutil
+
+    from demograsp.cli import main
+    from demograsp.tracking.stereo import HandTrack
+
+    out = tmp_path / "fit.csv"
+    assert main(["track", str(recording), "--out", str(out), "--palm-fit", "0.5"]) == 0
+    fitted = HandTrack.read_csv(out)
+    err, ends = demo_errors(recording, fitted)
+    assert err.size > 20
+    assert np.median(err) <= 0.03, f"median 3D error {np.median(err):.3f} m"
+    assert np.all(ends <= 0.04), f"error at stop {ends}"
+    plain = track_recording(recording, progress=False, keep_states=False)
+    both = ~plain.lost_left & ~plain.lost_right & ~fitted.lost_left & ~fitted.lost_right
+    moved = np.linalg.norm(fitted.p_robot[both] - plain.p_robot[both], axis=1)
+    assert np.nanmedian(moved) > 1e-4           # the fit did change the track
+
+    assert main(["track", str(recording), "--out", str(tmp_path / "x.csv"),
+                 "--palm-fit", "1.5"]) == 2
+    other = tmp_path / "visible"
+    shutil.copytree(recording, other)
+    meta = json.loads((other / "recording.json").read_text())
+    meta["tracking"]["hand_point"] = "visible"
+    (other / "recording.json").write_text(json.dumps(meta))
+    assert main(["track", str(other), "--out", str(tmp_path / "y.csv"),
+                 "--palm-fit", "0.5"]) == 2
+    msg = capsys.readouterr().err
+    assert "--palm-fit" in msg and "recording.json" in msg
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "y.csv").exists()

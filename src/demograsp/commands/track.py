@@ -74,7 +74,22 @@ def run(args: argparse.Namespace) -> int:
     if src.is_dir() and (src / "recording.json").is_file():
         from demograsp.tracking.stereo import track_recording  # the 3D stage (stereo engineer)
 
-        track = track_recording(src, features=args.features, raw=args.raw, progress=True)
+        kw = {}
+        if args.palm_fit is not None:
+            from demograsp.errors import RecordingError
+            from demograsp.recording import Recording
+            from demograsp.tracking.stereo import has_segment_cloud, tracking_hints
+
+            if not 0.0 <= args.palm_fit <= 1.0:
+                raise RecordingError(f"--palm-fit must be a weight in [0, 1], not "
+                                     f"{args.palm_fit:g}", src)
+            hints = tracking_hints(Recording.open(src).meta, src / "recording.json")
+            if args.palm_fit > 0 and not has_segment_cloud(hints):
+                raise RecordingError("--palm-fit needs the dense segment cloud: the recording's "
+                                     "tracking hints must set hand_point 'segment' and "
+                                     "correspondence 'dense'", src / "recording.json")
+            kw["palm_fit"] = args.palm_fit
+        track = track_recording(src, features=args.features, raw=args.raw, progress=True, **kw)
         track.write_csv(args.out)
         print(f"wrote {args.out}", file=sys.stderr)
         return 0
@@ -108,4 +123,8 @@ def register(subparsers) -> None:
     p.add_argument("--max-frames", type=int, default=None, help="track only the first N frames")
     p.add_argument("--raw", action="store_true",
                    help="recording mode: triangulated points without the particle filter")
+    p.add_argument("--palm-fit", metavar="W", type=float, default=None,
+                   help="recording mode, segment hand point: average the palm of a hand model "
+                        "fitted to the hand's dense stereo cloud in at weight W (0-1; default: "
+                        "the recording's hint palm_fit_weight, else off)")
     p.set_defaults(func=run)

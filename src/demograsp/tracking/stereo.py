@@ -55,8 +55,10 @@ What the segment centre still misses is not an offset: with the true hand orient
 hand-frame offset leaves 2.3 cm per frame (per object and phase 2.1), mostly slow, as the
 parts of the hand in view change. A fit of the hand model to the segment cloud
 (benchmarks/bench_palm_fit.py) puts the palm at 0.56-0.87 cm median per frame while it holds
-the pose. But it falls into wrong basins for runs of frames, so filtered it is worse than this
-on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). It is not part of the tracker.
+the pose. But it falls into wrong basins for runs of frames, so used alone it is worse than
+this on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). `palm_fit` (hint
+`palm_fit_weight`, `handfit.PalmFitter`) averages a gated, faster fit into the segment-based
+palm instead; it is off by default (numbers at `StereoHandTracker`).
 """
 
 from __future__ import annotations
@@ -1012,6 +1014,21 @@ class StereoHandTracker:
     0.70 / 0.75 / 0.78 / 0.80 (bottle18 640 4.28 -> 4.28 / 1.68 / 1.41 / 1.34, but bottle12
     640 2.84 -> 5.55 / 2.89 / 3.27 / 3.27 and bottle12 320 1.68 -> 1.68 / 1.68 / 1.96 / 2.04:
     no threshold is safe, 0.75 only by luck of these recordings).
+
+    `palm_fit` (0-1, default 0 = off; needs `hand_point="segment"` and dense pairing): each
+    frame `handfit.PalmFitter` fits the hand model to the segment cloud and, where its palm
+    lies within 3 cm of the segment-based palm (centre + offset), the two are averaged with
+    this weight on the fit. The two err differently (the fit slides in the plane of a flat
+    hand and can take a turned hand for the true one; the segment centre moves with the
+    visible part), which their mean uses. Measured, 0.5 (benchmarks/bench_stereo.py
+    --palm-fit 0.5, filter seeds 0-2): on the 27 held-out 640 recordings the median went
+    1.26 -> 1.17 cm (box 1.10 -> 0.90, bottle 1.70 -> 1.63, book 1.10 -> 1.05), but 11
+    recordings got better and 14 worse (book4 0.65 -> 1.05, bottle3 1.03 -> 1.40; box21
+    1.27 -> 0.63, box25 1.34 -> 0.78); 320: 1.56 -> 1.62 (6 of 9 worse); 16 fresh 640
+    recordings (seeds 30-35, the fit replayed on their captured clouds) 1.60 -> 1.63. Weights
+    0.3 / 0.7 there: 1.57 / 1.70. A prior drawing the fit to the segment-based palm made the
+    mean worse (1.27 -> 1.42 on 5 of them: the errors no longer differ). It costs ~23 ms a
+    pair (27.6 against 76.8 pairs/s in one run), so it stays off.
     """
 
     def __init__(self, camera: StereoCamera, robot_T_left: np.ndarray | None = None,
@@ -1037,7 +1054,7 @@ class StereoHandTracker:
                  last_gate: bool = True, depth_model: bool = False,
                  depth_model_table: float = 0.0, pair_disparity_tol: float = 12.0,
                  regrow_area: float = 0.008, regrow_every: int = 5,
-                 regrow_near: float = 0.15) -> None:
+                 regrow_near: float = 0.15, palm_fit: float = 0.0) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -1064,6 +1081,16 @@ class StereoHandTracker:
         if hand_point not in ("visible", "segment"):
             raise ValueError(f"hand_point must be 'visible' or 'segment', not {hand_point!r}")
         self.hand_point = hand_point
+        if not 0.0 <= float(palm_fit) <= 1.0:
+            raise ValueError(f"palm_fit must be a weight in [0, 1], not {palm_fit!r}")
+        self.palm_fit = float(palm_fit)
+        self.palm_fitter = None
+        if self.palm_fit > 0:
+            if hand_point != "segment" or self.correspondence != "dense":
+                raise ValueError("palm_fit needs the dense segment cloud: hand_point='segment' "
+                                 "with correspondence='dense' on a rectified pair")
+            from demograsp.tracking.handfit import PalmFitter
+            self.palm_fitter = PalmFitter()
         self._vis_last: np.ndarray | None = None
         self._seg_last: np.ndarray | None = None    # segment centre, before hand_offset
         self._off_last: np.ndarray | None = None
@@ -1537,6 +1564,11 @@ class StereoHandTracker:
             if off is not None:
                 p = p + off
             self._off_last = off
+        if self.palm_fitter is not None and np.all(np.isfinite(p)):
+            # the hand model fitted to the segment cloud: its palm and this one averaged
+            fit = self.palm_fitter.update(pts, self._seg_last, p, tracking=prior is not None)
+            if fit is not None and fit.accepted:
+                p = (1.0 - self.palm_fit) * p + self.palm_fit * fit.palm
         v = self._vis_last
         if np.all(np.isfinite(v)) and v[2] > 0:
             # the visible centre off the tracked ellipse (2.5 sigma): not believed (the segment
@@ -2320,7 +2352,15 @@ def hint_tracker_kwargs(hints: dict) -> dict:
         kw["hand_curl_extent"] = float(hints["hand_curl_extent_m"])
     if "palm_offset_linear" in hints:
         kw["hand_offset_linear"] = dict(hints["palm_offset_linear"])
+    if "palm_fit_weight" in hints:
+        kw["palm_fit"] = float(hints["palm_fit_weight"])
     return kw
+
+
+def has_segment_cloud(hints: dict) -> bool:
+    """Whether tracking with these hints (`tracking_hints`) builds the dense hand segment cloud
+    that the hand-model fit (`palm_fit`) needs."""
+    return hints.get("hand_point") == "segment" and hints.get("correspondence") == "dense"
 
 
 def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
@@ -2342,7 +2382,9 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     `curl_shortening`) along the robot's up axis, for a hand curled round an object
     (`StereoHandTracker` `hand_curl_up`); `palm_offset_linear` {"features": [...], "weights":
     k x 3, "bias": 3} (robot frame, m): a linear correction of that per-frame offset from the
-    segment cloud's `cloud_descriptors` (`StereoHandTracker` `hand_offset_linear`)."""
+    segment cloud's `cloud_descriptors` (`StereoHandTracker` `hand_offset_linear`);
+    `palm_fit_weight` (0-1): the weight of the palm of a hand model fitted to the segment cloud
+    in the mean with the segment-based palm (`StereoHandTracker` `palm_fit`, `handfit`)."""
     from demograsp.errors import RecordingError
 
     h = (meta or {}).get("tracking") or {}
@@ -2380,12 +2422,17 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
         except ValueError as e:
             raise RecordingError(str(e), source) from None
         out["palm_offset_linear"] = {"features": feats, "weights": W, "bias": b}
-    for key in ("palm_offset_curl_up", "hand_curl_extent_m"):
+    for key in ("palm_offset_curl_up", "hand_curl_extent_m", "palm_fit_weight"):
         if key in out:
             try:
                 out[key] = float(out[key])
             except (TypeError, ValueError):
                 raise RecordingError(f"tracking.{key} must be a number", source) from None
+    if not 0.0 <= out.get("palm_fit_weight", 0.0) <= 1.0:
+        raise RecordingError("tracking.palm_fit_weight must be a weight in [0, 1]", source)
+    if out.get("palm_fit_weight", 0.0) > 0 and not has_segment_cloud(out):
+        raise RecordingError("tracking.palm_fit_weight needs hand_point 'segment' and "
+                             "correspondence 'dense' (the fit needs the segment cloud)", source)
     if "table_z_robot" in out:
         try:
             out["table_z_robot"] = float(out["table_z_robot"])
