@@ -2,7 +2,7 @@
 filter), the real STB pair, the filter on real motion capture, and throughput.
 
     python benchmarks/bench_stereo.py [--quick] [--json OUT] [--studio DIR] [--data DIR]
-                                      [--more-seeds A-B]
+                                      [--more-seeds A-B] [--palm-fit W] [--product-only]
 
 Tables on stdout. Studio recordings are rendered once into --studio (cached). Trackers are
 initialised from skin detection (the product path; reported as found / not) and, to measure the
@@ -19,6 +19,9 @@ now (skin initialisation, palm offset applied), filtered vs raw, on the held-out
 six more held-out seeds (14-19, `STUDIO_MORE`), with a count per image size of the recordings
 where tracking failed outright (> 3 cm RMSE) and the median per object; `--more-seeds 20-25`
 adds fresh 640x480 recordings of each object for those seeds (nothing was fitted on them).
+`--palm-fit 0.5` runs the shipped-path table again with the hand-model fit averaged in
+(`tracking.handfit`, hint `palm_fit_weight`) and counts the recordings it makes better or worse;
+`--product-only` skips every other section.
 """
 
 from __future__ import annotations
@@ -340,20 +343,31 @@ def _calibration_offsets(calib: list) -> dict:
     return {k: np.nanmedian(np.concatenate(v), axis=0) for k, v in diffs.items()}
 
 
-def bench_product(root: Path, quick: bool, extra: list | None = None) -> dict:
+def bench_product(root: Path, quick: bool, extra: list | None = None,
+                  palm_fit: float = 0.0) -> dict:
     """The shipped path: `track_recording` with the hints a studio recording carries now
     (`studio_tracking_hints`: pairing, palm offset, workspace), skin initialisation, filtered
     vs raw (the raw points get the same palm offset). `extra`: more (object, seed, demos)
-    recordings at 640x480 (`--more-seeds`)."""
+    recordings at 640x480 (`--more-seeds`). `palm_fit` > 0: the same with the hand-model fit
+    averaged in at that weight (hint `palm_fit_weight`, `tracking.handfit`)."""
     from demograsp.recording import Recording
     from demograsp.synth.studio import studio_tracking_hints
     from demograsp.tracking.stereo import hint_tracker_kwargs
 
     h = studio_tracking_hints()
+    if palm_fit > 0:
+        h["palm_fit_weight"] = float(palm_fit)
     out: dict = {"hints": {k: v for k, v in h.items() if k != "workspace_robot"}}
-    print("\n## Shipped path: track_recording with the studio's hints "
-          f"(pairing {h.get('correspondence')}, hand point {h.get('hand_point', 'visible')}, "
-          f"palm offset {h.get('palm_offset_left')}), skin initialisation")
+    frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    t0 = time.perf_counter()
+    for _ in range(200):
+        cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+    out["anchor_bgr2hsv_ms"] = (time.perf_counter() - t0) / 200 * 1000
+    fit = f", hand-model fit at weight {palm_fit:g}" if palm_fit > 0 else ""
+    print(f"\n## {'Palm fit' if palm_fit > 0 else 'Shipped'} path: track_recording with the "
+          f"studio's hints (pairing {h.get('correspondence')}, hand point "
+          f"{h.get('hand_point', 'visible')}, palm offset {h.get('palm_offset_left')}{fit}), "
+          "skin initialisation")
     print(f"{'recording':<18} {'both%':>6} {'raw rmse':>8} {'raw max':>7} {'filt rmse':>9} "
           f"{'filt max':>8} {'pairs/s':>8} {'3-seed rmse':>11} {'max':>5} {'>5cm':>5}")
     recs = studio_recordings(root, quick)
@@ -416,6 +430,11 @@ def bench_product(root: Path, quick: bool, extra: list | None = None) -> dict:
                                         float(np.median(v))} for o, v in by_obj.items()}
         print(f"{size} wide, median filtered RMSE by object: " + ", ".join(
             f"{o} {np.median(v):.2f} cm ({len(v)})" for o, v in sorted(by_obj.items())))
+        pps = [out[n]["pairs_per_s_incl_decode"] for n, _p, s in recs if s[0] == size]
+        out[f"summary_{size}"]["median_pairs_per_s"] = float(np.median(pps))
+        print(f"{size} wide: median {np.median(pps):.1f} pairs/s including decoding, one "
+              f"pair = {1000 / np.median(pps) / out['anchor_bgr2hsv_ms']:.0f}x the anchor "
+              f"(BGR->HSV of a 640x480 frame, {out['anchor_bgr2hsv_ms']:.3f} ms in this run)")
     return out
 
 
@@ -458,6 +477,8 @@ def bench_throughput(root: Path, quick: bool) -> dict:
                       ("2 trackers + filter (dense pairing)", dict(correspondence="dense")),
                       ("  + segment hand point (shipped hints)",
                        hint_tracker_kwargs(studio_tracking_hints())),
+                      ("  + hand-model fit (palm_fit 0.5)",
+                       {**hint_tracker_kwargs(studio_tracking_hints()), "palm_fit": 0.5}),
                       ("  the same, no score-drop rescue", dict(correspondence="dense",
                                                                rescue=False)),
                       ("2 trackers, raw triangulation", dict(filter=False))):
@@ -484,19 +505,41 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--more-seeds", metavar="A-B", default=None,
                     help="also run the shipped path on fresh 640x480 recordings of box, bottle "
                          "and book for each seed A..B (e.g. 20-25; rendered once into --studio)")
+    ap.add_argument("--palm-fit", metavar="W", type=float, default=0.0,
+                    help="also run the shipped path with the hand-model fit averaged in at "
+                         "weight W (0-1; hint palm_fit_weight) on the same recordings")
+    ap.add_argument("--product-only", action="store_true",
+                    help="only the shipped-path sections (no calibration, STB, mocap, studio "
+                         "pairing or throughput sections)")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.palm_fit <= 1.0:
+        raise SystemExit(f"--palm-fit: expected a weight in [0, 1], got {args.palm_fit}")
     extra = more_seeds(args.more_seeds)           # a bad range fails before the long runs
     cv2.setNumThreads(1)
     data = data_dir(args)
     root = Path(args.studio)
     root.mkdir(parents=True, exist_ok=True)
     res = {"quick": args.quick, "data": str(data)}
-    res["calibration"] = bench_calibration(data)
-    res["stb"] = bench_stb(data)
-    res["mocap_filter"] = bench_mocap(data, args.quick)
-    res["studio"] = bench_studio(root, args.quick)
+    if not args.product_only:
+        res["calibration"] = bench_calibration(data)
+        res["stb"] = bench_stb(data)
+        res["mocap_filter"] = bench_mocap(data, args.quick)
+        res["studio"] = bench_studio(root, args.quick)
     res["product"] = bench_product(root, args.quick, extra)
-    res["throughput"] = bench_throughput(root, args.quick)
+    if args.palm_fit > 0:
+        res["product_palm_fit"] = bench_product(root, args.quick, extra, args.palm_fit)
+        a = [res["product"][n]["filtered_seeds"]["rmse_cm"] for n in res["product"]
+             if isinstance(res["product"][n], dict) and "filtered_seeds" in res["product"][n]]
+        b = [res["product_palm_fit"][n]["filtered_seeds"]["rmse_cm"] for n in res["product"]
+             if isinstance(res["product"][n], dict) and "filtered_seeds" in res["product"][n]]
+        d = np.array(b) - np.array(a)
+        res["palm_fit_vs_shipped"] = {"better": int(np.sum(d < -0.02)),
+                                      "worse": int(np.sum(d > 0.02)), "recordings": len(d)}
+        print(f"palm fit {args.palm_fit:g} against shipped, filtered RMSE per recording: "
+              f"better (by > 0.02 cm) on {np.sum(d < -0.02)}, worse on {np.sum(d > 0.02)} of "
+              f"{len(d)}")
+    if not args.product_only:
+        res["throughput"] = bench_throughput(root, args.quick)
     if args.json:
         from demograsp.io import write_json
         write_json(args.json, res)
