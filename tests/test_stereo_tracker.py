@@ -810,3 +810,39 @@ def test_region_disparity_is_the_disparity_of_the_surface_under_the_region():
     assert np.isnan(region_disparity(left, right, np.array([30.0, 38.0]), cov, (10, 60)))
     assert abs(on_square - d_square) < 1.0
     assert abs(on_wall - d_wall) < 1.0
+
+
+@pytest.mark.parametrize("dense, recent", [(True, False), (True, True), (False, False)])
+def test_a_reacquired_pair_without_depth_is_paired_densely(scene, dense, recent):
+    """The ball hidden for a few frames and back elsewhere: both views are re-acquired at
+    once (`_reacquire`). When no tracked dense pair has been accepted in the last second or
+    since the track started (the filter's depth is stale or none; book30 640: a start whose
+    pair was refused, then re-acquired centre pairs only, and the filter sat 70 cm off) the
+    re-acquired pair is the dense one, a 3D point on the ball; otherwise (here 4 frames after
+    one), or with `reacquire_dense` off, the two centres as before (bottle23 640: a wrong
+    re-acquisition's dense depth, 26 cm off, would have entered the filter)."""
+    cam, path, frames, bg = scene
+    rng = np.random.default_rng(5)
+    ws = ((-0.6, 0.6), (-0.6, 0.6), (0.5, 1.6))
+    # the 2D trackers do not search on their own: the stereo re-acquisition finds the ball
+    tr = StereoHandTracker(cam, correspondence="dense", workspace=ws, reacquire_dense=dense,
+                           filter=False, tracker_kw={"reacquire": False})
+    run(tr, frames[:20])
+    assert tr.started and tr._dense_age == 0
+    if not recent:
+        tr._dense_age = np.inf               # as after a start whose pair was refused
+    blank = (bg.copy(), bg.copy())
+    for _ in range(4):
+        st = tr.update(*blank)
+    assert st.lost_left and st.lost_right
+    p_new = path[19] + np.array([0.12, -0.06, 0.05])        # back, somewhere else
+    pair = (render_ball(cam, p_new, "left", bg, rng), render_ball(cam, p_new, "right", bg, rng))
+    before = tr.reacquisitions
+    st = tr.update(*pair)
+    assert tr.reacquisitions == before + 1 and not st.lost_left and not st.lost_right
+    if dense and not recent:
+        assert st.match_left is not None and st.dense_points > 0
+        # the visible surface's centre: about a radius nearer than the centre
+        assert np.linalg.norm(st.p_raw_robot - p_new) < 0.04
+    else:
+        assert st.match_left is None and st.dense_points == 0

@@ -1029,6 +1029,17 @@ class StereoHandTracker:
     0.3 / 0.7 there: 1.57 / 1.70. A prior drawing the fit to the segment-based palm made the
     mean worse (1.27 -> 1.42 on 5 of them: the errors no longer differ). It costs ~23 ms a
     pair (27.6 against 76.8 pairs/s in one run), so it stays off.
+
+    `reacquire_dense` (dense pairing): views re-acquired together (`_reacquire`) are paired
+    densely too (`_dense_pair`, kept when its 3D point is in the workspace) where no tracked
+    dense pair was accepted in the last second or since the track started; otherwise the
+    two re-acquired centres stay a rough pair (`track_recording` gives the filter their left
+    view alone). Why: on book30 640 (a fresh seed) the hand came to rest at the image's edge,
+    the start's pair was refused and the trackers swapped between face and hand, so the
+    restarted filter had only single rays and sat 70 cm off (14.76 cm RMSE, 13 frames
+    > 5 cm): 0.82 cm, no frame > 5 cm. Dense-pairing every re-acquired frame instead broke
+    bottle23 640 (1.68 -> 2.26 cm: a wrong re-acquisition, 26 cm off, whose dense depth
+    entered the filter mid-track); with the one-second rule it stays 1.68.
     """
 
     def __init__(self, camera: StereoCamera, robot_T_left: np.ndarray | None = None,
@@ -1054,7 +1065,8 @@ class StereoHandTracker:
                  last_gate: bool = True, depth_model: bool = False,
                  depth_model_table: float = 0.0, pair_disparity_tol: float = 12.0,
                  regrow_area: float = 0.008, regrow_every: int = 5,
-                 regrow_near: float = 0.15, palm_fit: float = 0.0) -> None:
+                 regrow_near: float = 0.15, palm_fit: float = 0.0,
+                 reacquire_dense: bool = True) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -1083,6 +1095,8 @@ class StereoHandTracker:
         self.hand_point = hand_point
         if not 0.0 <= float(palm_fit) <= 1.0:
             raise ValueError(f"palm_fit must be a weight in [0, 1], not {palm_fit!r}")
+        self.reacquire_dense = bool(reacquire_dense)
+        self._dense_age = np.inf
         self.palm_fit = float(palm_fit)
         self.palm_fitter = None
         if self.palm_fit > 0:
@@ -1188,6 +1202,7 @@ class StereoHandTracker:
             self.started = True
             self._both_lost = 0
             self._restarts = 0
+            self._dense_age = np.inf
             return self._combine(found[0], found[1], lefts[-1], rights[-1], reinit=True)
         if det_l is None or det_r is None:
             self.last_rejection = "no skin blob in " + " and ".join(
@@ -1240,6 +1255,7 @@ class StereoHandTracker:
         self.started = True
         self.reacquisitions = 0
         self._restarts = 0
+        self._dense_age = np.inf
         self._both_lost = 0
         self.last_rejection = ""
         return self._combine(st_l, st_r, lefts[-1], rights[-1], reinit=True)
@@ -1622,6 +1638,45 @@ class StereoHandTracker:
             off = self._off_last + (step * (top / n) if n > top else step)
         return off
 
+    def _dense_pair(self, gray: "_LazyGray", left: np.ndarray, st_l: TrackState,
+                    st_r: TrackState, reinit: bool) -> tuple:
+        """Dense pairing of two tracked views: (dense points, left point, right point, score,
+        points' 3x3 covariance); the two points are None when the dense 3D centre fails (the
+        pair stays the tracked centres). Sets the next frame's depth prior."""
+        prior = self._dense_last if (self.dense_prior and not reinit) else None
+        guess = float(st_l.center[0] - st_r.center[0])
+        search = None
+        if prior is not None:         # the last frame's depth: robust to one drifted view
+            guess = float(self.camera.K1[0, 0] * np.linalg.norm(self.camera.T) / prior[2])
+            search = 8                # and a narrower one (about +-15 cm at 1 m, 640 px)
+        gain = None
+        if self.background and self._bg is not None and self._bg_known is not None \
+                and self._bg.shape == gray[0].shape:
+            gain = background_gain(gray[0], self._bg, self._bg_known, st_l.region)
+        if self.hand_point == "segment":   # the whole hand segment's 3D centre
+            pts, p3, dcov = self._segment_point(gray, left, st_l, guess, search, prior, gain)
+        else:
+            pts, wts = dense_hand_points(gray[0], gray[1], st_l, self.camera, guess,
+                                         search=search, gain=gain)
+            p3, dcov = hand_centroid_3d(pts, wts, prior, radius=self.dense_radius,
+                                        return_cov=True)
+        if np.all(np.isfinite(p3)) and p3[2] > 0:
+            # a rectified pair (dense needs one): plain pinhole projections, no distortion
+            hl = self.camera.K1 @ p3
+            hr = self.camera.K2 @ (p3 + np.asarray(self.camera.T, float).ravel())
+            uv3, uv3_r = hl[:2] / hl[2], hr[:2] / hr[2]
+            dv = uv3 - st_l.center
+            inv = np.linalg.inv(st_l.cov)
+            if float(dv @ inv @ dv) > 2.5 ** 2 and self.hand_point != "segment":
+                p3 = np.full(3, np.nan)          # off the tracked hand: not believed
+        if np.all(np.isfinite(p3)) and p3[2] > 0:
+            mscore = float(min(1.0, len(pts) / max(float(np.prod(np.shape(st_l.weights))),
+                                                    1.0)))
+            self._dense_last = p3 if self.hand_point != "segment" else self._seg_last
+            return pts, uv3, uv3_r, mscore, dcov
+        self._dense_last = None
+        return pts, None, None, float("nan"), dcov
+
     def _combine(self, st_l: TrackState, st_r: TrackState, left: np.ndarray,
                  right: np.ndarray, reinit: bool) -> StereoState:
         gray = _LazyGray(left, right)          # converted only if a match needs it
@@ -1685,41 +1740,10 @@ class StereoHandTracker:
                 if mscore >= self.min_match:
                     uv_r = matched
         elif self.correspondence == "dense" and not lost_l and not lost_r:
-            prior = self._dense_last if (self.dense_prior and not reinit) else None
-            guess = float(st_l.center[0] - st_r.center[0])
-            search = None
-            if prior is not None:         # the last frame's depth: robust to one drifted view
-                guess = float(self.camera.K1[0, 0] * np.linalg.norm(self.camera.T) / prior[2])
-                search = 8                # and a narrower one (about +-15 cm at 1 m, 640 px)
-            gain = None
-            if self.background and self._bg is not None and self._bg_known is not None \
-                    and self._bg.shape == gray[0].shape:
-                gain = background_gain(gray[0], self._bg, self._bg_known, st_l.region)
-            if self.hand_point == "segment":   # the whole hand segment's 3D centre
-                pts, p3, dcov = self._segment_point(gray, left, st_l, guess, search, prior,
-                                                    gain)
-            else:
-                pts, wts = dense_hand_points(gray[0], gray[1], st_l, self.camera, guess,
-                                             search=search, gain=gain)
-                p3, dcov = hand_centroid_3d(pts, wts, prior, radius=self.dense_radius,
-                                            return_cov=True)
-            if np.all(np.isfinite(p3)) and p3[2] > 0:
-                # a rectified pair (dense needs one): plain pinhole projections, no distortion
-                hl = self.camera.K1 @ p3
-                hr = self.camera.K2 @ (p3 + np.asarray(self.camera.T, float).ravel())
-                uv3, uv3_r = hl[:2] / hl[2], hr[:2] / hr[2]
-                dv = uv3 - st_l.center
-                inv = np.linalg.inv(st_l.cov)
-                if float(dv @ inv @ dv) > 2.5 ** 2 and self.hand_point != "segment":
-                    p3 = np.full(3, np.nan)          # off the tracked hand: not believed
-            if np.all(np.isfinite(p3)) and p3[2] > 0:
-                matched_l, matched = uv3, uv3_r
-                mscore = float(min(1.0, len(pts) / max(float(np.prod(
-                    np.shape(st_l.weights))), 1.0)))
+            pts, matched_l, matched, mscore, dcov = self._dense_pair(gray, left, st_l, st_r,
+                                                                     reinit)
+            if matched_l is not None:
                 uv_l, uv_r = matched_l, matched
-                self._dense_last = p3 if self.hand_point != "segment" else self._seg_last
-            else:
-                self._dense_last = None
         if lost_l or lost_r:
             self._dense_last = None
         raw_left = np.full(3, np.nan)
@@ -1732,6 +1756,7 @@ class StereoHandTracker:
             elif not self._plausible(raw_left):
                 lost_l = lost_r = True
                 raw_left = np.full(3, np.nan)
+        reacquired = False
         if lost_l and lost_r and self.workspace is not None:
             found = self._reacquire(left, right)
             if found is not None:
@@ -1741,6 +1766,23 @@ class StereoHandTracker:
                 self._dense_last = None
                 lost_l = lost_r = False
                 self.reacquisitions += 1
+                reacquired = True
+                if self.correspondence == "dense" and self.reacquire_dense \
+                        and self._dense_age > self.fps:
+                    # no tracked dense pair in the last second (or since the track started):
+                    # the filter's depth is stale or none, and the two centres are a rough
+                    # pair, so pair the re-acquired views densely
+                    pts, m_l, m_r, ms, dc = self._dense_pair(gray, left, st_l, st_r, True)
+                    if m_l is not None:
+                        p_dense = self.camera.triangulate(m_l[None], m_r[None])[0]
+                        if self.in_workspace(p_dense):
+                            uv_l, uv_r, raw_left = m_l, m_r, p_dense
+                            matched_l, matched, mscore, dcov = m_l, m_r, ms, dc
+                        else:
+                            self._dense_last = None
+        # frames since the last dense pair of two tracked (not re-acquired) views
+        tracked_dense = not lost_l and not lost_r and matched_l is not None and not reacquired
+        self._dense_age = 0 if tracked_dense else self._dense_age + 1
         self._since_p += 1
         self._both_lost = self._both_lost + 1 if (lost_l and lost_r) else 0
         conf = 0.0
