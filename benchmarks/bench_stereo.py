@@ -200,6 +200,11 @@ STUDIO_MORE = [("box", 14, 2), ("bottle", 15, 2), ("book", 16, 2), ("box", 17, 2
                ("bottle", 18, 2), ("book", 19, 2)]
 
 
+# seeds looked at while developing (the hand-model fit's weight, the dense re-acquisition, the
+# offset residual study): not fresh any more, so `--more-seeds` refuses them
+STUDIO_DEV_SEEDS = tuple(range(30, 36))
+
+
 def more_seeds(text: str | None) -> list[tuple[str, int, int]]:
     """`--more-seeds A-B` -> (object, seed, 2 demos) for box, bottle and book at each seed."""
     if not text:
@@ -211,10 +216,10 @@ def more_seeds(text: str | None) -> list[tuple[str, int, int]]:
         raise SystemExit(f"--more-seeds: expected A-B (e.g. 20-25), got {text!r}") from None
     if not 0 <= lo <= hi:
         raise SystemExit(f"--more-seeds: expected 0 <= A <= B, got {text!r}")
-    taken = {s for _o, s, _d in STUDIO_FULL + STUDIO_CALIB + STUDIO_MORE}
+    taken = {s for _o, s, _d in STUDIO_FULL + STUDIO_CALIB + STUDIO_MORE} | set(STUDIO_DEV_SEEDS)
     if taken & set(range(lo, hi + 1)):
         raise SystemExit(f"--more-seeds {text}: seeds {sorted(taken)} are already used "
-                         "(calibration or the fixed held-out set)")
+                         "(calibration, development or the fixed held-out set)")
     return [(obj, seed, 2) for seed in range(lo, hi + 1) for obj in ("box", "bottle", "book")]
 
 

@@ -1024,11 +1024,11 @@ class StereoHandTracker:
     --palm-fit 0.5, filter seeds 0-2): on the 27 held-out 640 recordings the median went
     1.26 -> 1.17 cm (box 1.10 -> 0.90, bottle 1.70 -> 1.63, book 1.10 -> 1.05), but 11
     recordings got better and 14 worse (book4 0.65 -> 1.05, bottle3 1.03 -> 1.40; box21
-    1.27 -> 0.63, box25 1.34 -> 0.78); 320: 1.56 -> 1.62 (6 of 9 worse); 16 fresh 640
-    recordings (seeds 30-35, the fit replayed on their captured clouds) 1.60 -> 1.63. Weights
-    0.3 / 0.7 there: 1.57 / 1.70. A prior drawing the fit to the segment-based palm made the
-    mean worse (1.27 -> 1.42 on 5 of them: the errors no longer differ). It costs ~23 ms a
-    pair (27.6 against 76.8 pairs/s in one run), so it stays off.
+    1.27 -> 0.63, box25 1.34 -> 0.78); 320: 1.56 -> 1.62 (6 of 9 worse); 16 640 recordings
+    of the development seeds 30-35 (the fit replayed on their captured clouds) 1.60 -> 1.63,
+    weights 0.3 / 0.7 there 1.57 / 1.70. A prior drawing the fit to the segment-based palm
+    made the mean worse (1.27 -> 1.42 on 5 of them: the errors no longer differ). It costs
+    ~23 ms a pair (27.6 against 76.8 pairs/s in one run), so it stays off.
 
     `reacquire_dense` (dense pairing): views re-acquired together (`_reacquire`) are paired
     densely too (`_dense_pair`, kept when its 3D point is in the workspace) where no tracked
