@@ -846,3 +846,25 @@ def test_a_reacquired_pair_without_depth_is_paired_densely(scene, dense, recent)
         assert np.linalg.norm(st.p_raw_robot - p_new) < 0.04
     else:
         assert st.match_left is None and st.dense_points == 0
+
+
+def test_palm_fit_on_a_pair_that_is_not_rectified_is_refused(scene, tmp_path):
+    """The hand-model fit needs the dense segment cloud, which needs a rectified pair: a
+    recording whose calibration is not rectified gets an error naming its calibration file
+    (the tracker would fall back to NCC pairing and have no cloud to fit)."""
+    import dataclasses
+    import json
+
+    from demograsp.errors import RecordingError
+
+    cam = scene[0]
+    c, s = np.cos(np.radians(2.0)), np.sin(np.radians(2.0))
+    turned = dataclasses.replace(cam, R=np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]]))
+    out, _truth = _ball_recording((turned,) + tuple(scene[1:]), tmp_path / "rec", 3)
+    meta = json.loads((out / "recording.json").read_text())
+    meta["tracking"] = {"correspondence": "dense", "hand_point": "segment",
+                        "palm_fit_weight": 0.5}
+    (out / "recording.json").write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match="not rectified") as e:
+        track_recording(out, progress=False)
+    assert "calibration.yaml" in str(e.value)

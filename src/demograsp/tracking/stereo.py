@@ -2229,6 +2229,10 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
         palm_offset = hints.get("palm_offset_left")
     for key, value in hint_tracker_kwargs(hints).items():
         kw.setdefault(key, value)
+    if kw.get("palm_fit", 0.0) and not is_rectified(rec.camera):
+        raise RecordingError("the hand-model fit (palm_fit) needs the dense segment cloud, "
+                             "and dense pairing needs a rectified pair; this calibration is "
+                             "not rectified", rec.path / "calibration.yaml")
     wait_frames = int(hints.get("init_wait_frames", 0))
     tracker = StereoHandTracker(rec.camera, rec.robot_T_left, features=features, filter=False,
                                 fps=rec.fps, workspace=workspace, **kw)
