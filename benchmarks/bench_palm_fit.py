@@ -76,7 +76,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from demograsp.tracking.handfit import hand_model, kabsch, model_points  # noqa: E402
+from demograsp.tracking.handfit import TURNS, hand_model, kabsch, model_points  # noqa: E402
 
 
 # the hand model's surface sampling, shared with the tracker's fit (`tracking.handfit`); this
@@ -139,14 +139,6 @@ def capture(path: Path) -> tuple[dict, object]:
     return cap, tr
 
 
-def _turn(k: int) -> np.ndarray:
-    c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-FLIPS = [np.diag(v) for v in ([1.0, 1, 1], [-1.0, -1, 1], [-1.0, 1, -1], [1.0, -1, -1])]
-
-
 def search_start(cloud: np.ndarray, p: np.ndarray, axes: np.ndarray, starts: list,
                  cands: dict) -> tuple[np.ndarray, np.ndarray, float]:
     """A cold start: ICP from the cloud's principal frame `axes` under 16 orientations, 5
@@ -155,17 +147,16 @@ def search_start(cloud: np.ndarray, p: np.ndarray, axes: np.ndarray, starts: lis
     u = p / np.linalg.norm(p)
     best = None
     for Pm, Nm in starts:
-        for F in FLIPS:
-            for k in range(4):
-                R0 = axes @ F @ _turn(k)
-                c0 = p - R0 @ Pm.mean(0)
-                for dd in (-0.03, -0.015, 0.0, 0.015, 0.03):
-                    for dx in (-0.02, 0.0, 0.02):
-                        for dy in (-0.015, 0.0, 0.015):
-                            r = icp(cloud, Pm, Nm, R0,
-                                    c0 + dd * u + axes[:, 0] * dx + axes[:, 1] * dy, iters=4)
-                            if best is None or r[2] < best[2]:
-                                best = r
+        for T in TURNS:
+            R0 = axes @ T
+            c0 = p - R0 @ Pm.mean(0)
+            for dd in (-0.03, -0.015, 0.0, 0.015, 0.03):
+                for dx in (-0.02, 0.0, 0.02):
+                    for dy in (-0.015, 0.0, 0.015):
+                        r = icp(cloud, Pm, Nm, R0,
+                                c0 + dd * u + axes[:, 0] * dx + axes[:, 1] * dy, iters=4)
+                        if best is None or r[2] < best[2]:
+                            best = r
     return min((icp(cloud, Pm, Nm, best[0], best[1], iters=20) for Pm, Nm in cands.values()),
                key=lambda f: f[2])
 

@@ -348,6 +348,14 @@ def _calibration_offsets(calib: list) -> dict:
     return {k: np.nanmedian(np.concatenate(v), axis=0) for k, v in diffs.items()}
 
 
+def bgr2hsv_anchor_ms(frames: list) -> float:
+    """The speed anchor, timed in the same run: ms per BGR->HSV conversion of these frames."""
+    t0 = time.perf_counter()
+    for img in frames:
+        cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    return (time.perf_counter() - t0) / len(frames) * 1000
+
+
 def bench_product(root: Path, quick: bool, extra: list | None = None,
                   palm_fit: float = 0.0) -> dict:
     """The shipped path: `track_recording` with the hints a studio recording carries now
@@ -364,10 +372,7 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
         h["palm_fit_weight"] = float(palm_fit)
     out: dict = {"hints": {k: v for k, v in h.items() if k != "workspace_robot"}}
     frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    t0 = time.perf_counter()
-    for _ in range(200):
-        cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
-    out["anchor_bgr2hsv_ms"] = (time.perf_counter() - t0) / 200 * 1000
+    out["anchor_bgr2hsv_ms"] = bgr2hsv_anchor_ms([frame] * 200)
     fit = f", hand-model fit at weight {palm_fit:g}" if palm_fit > 0 else ""
     print(f"\n## {'Palm fit' if palm_fit > 0 else 'Shipped'} path: track_recording with the "
           f"studio's hints (pairing {h.get('correspondence')}, hand point "
@@ -469,10 +474,7 @@ def bench_throughput(root: Path, quick: bool) -> dict:
                    np.array([[f[f"{v}_cov_xx"][0], f[f"{v}_cov_xy"][0]],
                              [f[f"{v}_cov_xy"][0], f[f"{v}_cov_yy"][0]]]))
     # anchor: BGR->HSV of one 640x480 frame (FIELD-NOTES: 0.43 ms on an unloaded core)
-    t0 = time.perf_counter()
-    for img in L:
-        cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    anchor_ms = (time.perf_counter() - t0) / len(L) * 1000
+    anchor_ms = bgr2hsv_anchor_ms(L)
     out = {"anchor_bgr2hsv_ms": anchor_ms, "frames": len(L), "cv2_threads": cv2.getNumThreads()}
     print(f"\n## Throughput, 640x480, frames in memory ({name}), one core "
           f"(cv2 threads = {cv2.getNumThreads()})")
@@ -533,11 +535,10 @@ def main(argv: list[str] | None = None) -> int:
     res["product"] = bench_product(root, args.quick, extra)
     if args.palm_fit > 0:
         res["product_palm_fit"] = bench_product(root, args.quick, extra, args.palm_fit)
-        a = [res["product"][n]["filtered_seeds"]["rmse_cm"] for n in res["product"]
-             if isinstance(res["product"][n], dict) and "filtered_seeds" in res["product"][n]]
-        b = [res["product_palm_fit"][n]["filtered_seeds"]["rmse_cm"] for n in res["product"]
-             if isinstance(res["product"][n], dict) and "filtered_seeds" in res["product"][n]]
-        d = np.array(b) - np.array(a)
+        shipped, fitted = res["product"], res["product_palm_fit"]
+        names = [n for n, v in shipped.items() if isinstance(v, dict) and "filtered_seeds" in v]
+        d = np.array([fitted[n]["filtered_seeds"]["rmse_cm"] - shipped[n]["filtered_seeds"]
+                      ["rmse_cm"] for n in names])
         res["palm_fit_vs_shipped"] = {"better": int(np.sum(d < -0.02)),
                                       "worse": int(np.sum(d > 0.02)), "recordings": len(d)}
         print(f"palm fit {args.palm_fit:g} against shipped, filtered RMSE per recording: "

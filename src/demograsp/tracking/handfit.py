@@ -332,10 +332,10 @@ class PalmFitter:
                 r = self.models.icp(k, cloud, self._R, t0, iters=self.iters)
                 if best is None or r[2] < best[2]:
                     best = (*r, k)
-        recent = self._residuals
         bad = best is None or not np.isfinite(best[2]) \
             or float(np.linalg.norm(best[1] - palm_guess)) > self.gate \
-            or (len(recent) > 5 and best[2] > self.residual_jump * float(np.median(recent)))
+            or (len(self._residuals) > 5
+                and best[2] > self.residual_jump * float(np.median(self._residuals)))
         if bad and (best is None or self._since_search >= self.search_every):
             s = self._search(cloud, pts, centre, palm_guess)
             if s is not None and (best is None or s[2] < best[2]):
