@@ -486,6 +486,9 @@ def bench_throughput(root: Path, quick: bool) -> dict:
                        hint_tracker_kwargs(studio_tracking_hints())),
                       ("  + hand-model fit (palm_fit 0.5)",
                        {**hint_tracker_kwargs(studio_tracking_hints()), "palm_fit": 0.5}),
+                      ("  + hand-model fit, every 3rd frame",
+                       {**hint_tracker_kwargs(studio_tracking_hints()), "palm_fit": 0.5,
+                        "palm_fit_every": 3}),
                       ("  the same, no score-drop rescue", dict(correspondence="dense",
                                                                rescue=False)),
                       ("2 trackers, raw triangulation", dict(filter=False))):

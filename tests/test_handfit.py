@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from demograsp.synth import hand as HM
-from demograsp.tracking.handfit import (CANDIDATES, PalmFitter, SurfaceModels, _rotation,
-                                        hand_model, model_points)
+from demograsp.tracking.handfit import (CANDIDATES, DepthWindow, PalmFitter, SurfaceModels,
+                                        _rotation, hand_model, model_points)
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +39,64 @@ def _visible_cloud(hand, k: int, R: np.ndarray, t: np.ndarray, rng: np.random.Ge
     return cloud[rng.choice(len(cloud), min(n, len(cloud)), replace=False)]
 
 
+K640 = np.array([[554.0, 0.0, 320.0], [0.0, 554.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _depth_window(hand, k: int, R: np.ndarray, t: np.ndarray, rng: np.random.Generator,
+                  background: float = 1.6, occluder: tuple | None = None) -> DepthWindow:
+    """What a 640x480 camera at the origin sees on a 2-px grid around posture k at (R, t):
+    the hand's nearest surface (z-buffered points), a wall at `background` m behind it, and
+    optionally a box `occluder` = (x0, x1, y0, y1, z) of non-hand pixels in front."""
+    P, _N = model_points(hand, _posture(k), rng, 1e5)
+    W = P @ R.T + t
+    u = K640[0, 0] * W[:, 0] / W[:, 2] + K640[0, 2]
+    v = K640[1, 1] * W[:, 1] / W[:, 2] + K640[1, 2]
+    c = K640[:2, :2] @ (t[:2] / t[2]) + K640[:2, 2]
+    ys, xs = np.mgrid[int(c[1]) - 120:int(c[1]) + 120:2, int(c[0]) - 120:int(c[0]) + 120:2]
+    z = np.full(xs.shape, background)
+    hand_px = np.zeros(xs.shape, bool)
+    gx = np.rint((u - xs[0, 0]) / 2).astype(int)
+    gy = np.rint((v - ys[0, 0]) / 2).astype(int)
+    ok = (gx >= 0) & (gy >= 0) & (gx < xs.shape[1]) & (gy < xs.shape[0])
+    np.minimum.at(z, (gy[ok], gx[ok]), W[ok, 2])
+    hand_px[gy[ok], gx[ok]] = True
+    if occluder is not None:
+        x0, x1, y0, y1, zo = occluder
+        box = (xs >= x0) & (xs < x1) & (ys >= y0) & (ys < y1) & (z > zo)
+        z[box], hand_px[box] = zo, False
+    z = z + rng.normal(0, 0.002, z.shape)
+    return DepthWindow.from_points(np.c_[xs.ravel(), ys.ravel()], z.ravel(), hand_px.ravel(),
+                                   K640, 2)
+
+
+def test_free_space_tells_a_pose_that_is_seen_through_from_one_that_is_hidden(hand):
+    rng = np.random.default_rng()
+    models = SurfaceModels.shared()
+    for _ in range(5):
+        k = int(rng.integers(len(CANDIDATES)))
+        # the palm toward the cameras, turned at random by up to ~35 degrees
+        R = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]]) @ _rotation(
+            rng.normal(0, 0.35, 3))
+        t = np.r_[rng.uniform(-0.1, 0.1, 2), rng.uniform(0.9, 1.1)]
+        win = _depth_window(hand, k, R, t, rng)
+        assert models.violation(k, R, t, win) < 0.05
+        # 5 cm sideways: much of the model now lies where the wall was seen through it
+        d = np.r_[rng.normal(size=2), 0.0]
+        moved = t + 0.05 * d / np.linalg.norm(d)
+        assert models.violation(k, R, moved, win) > 0.15
+        # a box in front of half the hand hides it: hidden is not seen through
+        c = K640[:2, :2] @ (t[:2] / t[2]) + K640[:2, 2]
+        hidden = _depth_window(hand, k, R, t, rng,
+                               occluder=(c[0] - 150, c[0], c[1] - 150, c[1] + 150, t[2] - 0.15))
+        assert models.violation(k, R, t, hidden) < 0.05
+    # no depth at all: nothing to judge by
+    empty = DepthWindow(np.full((4, 4), np.nan, np.float32), np.zeros((4, 4), bool), 0, 0, 2,
+                        K640)
+    assert models.violation(0, R, t, empty) == 0.0
+    assert DepthWindow.from_points(np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool), K640,
+                                   2) is None
+
+
 def test_icp_recovers_the_palm_of_a_randomly_posed_hand(hand):
     rng = np.random.default_rng()
     models = SurfaceModels.shared()
@@ -60,7 +118,8 @@ def test_icp_recovers_the_palm_of_a_randomly_posed_hand(hand):
     assert np.mean(errs < 0.003) >= 0.8, np.round(np.sort(errs) * 100, 2)
 
 
-def test_palm_fitter_follows_a_moving_hand_and_refuses_a_far_guess(hand):
+@pytest.mark.parametrize("with_window", [False, True])
+def test_palm_fitter_follows_a_moving_hand_and_refuses_a_far_guess(hand, with_window):
     rng = np.random.default_rng()
     fitter = PalmFitter(seed=int(rng.integers(1 << 30)))
     k = 0                                                       # the open hand
@@ -74,8 +133,10 @@ def test_palm_fitter_follows_a_moving_hand_and_refuses_a_far_guess(hand):
         t = p0 + i * v
         cloud = _visible_cloud(hand, k, R, t, rng, n=600)
         centre = cloud.mean(0)
-        fit = fitter.update(cloud, centre, t + bias, tracking=i > 0)
+        win = _depth_window(hand, k, R, t, rng) if with_window else None
+        fit = fitter.update(cloud, centre, t + bias, tracking=i > 0, window=win)
         assert fit is not None and fit.accepted
+        assert fit.violation < 0.1 if with_window else fit.violation == 0.0
         errs.append(np.linalg.norm(fit.palm - t))
     # much closer than the guess it was given
     assert np.median(errs) < 0.004, np.round(np.array(errs) * 100, 2)
@@ -102,6 +163,13 @@ def test_palm_fit_hint_reaches_the_tracker_and_bad_ones_are_refused(tmp_path):
                                      "correspondence": "dense"}})
     kw = hint_tracker_kwargs(h)
     assert kw["palm_fit"] == 0.5
+    assert "palm_fit_every" not in kw
+    h3 = tracking_hints({"tracking": {"palm_fit_weight": 0.5, "palm_fit_every": 4,
+                                      "hand_point": "segment", "correspondence": "dense"}})
+    assert hint_tracker_kwargs(h3)["palm_fit_every"] == 4
+    for bad in (0, "x", 2.5, True, None):
+        with pytest.raises(RecordingError, match="palm_fit_every"):
+            tracking_hints({"tracking": {"palm_fit_every": bad}}, tmp_path / "r.json")
     cam = StereoCamera.ideal((640, 480), 60.0, 0.10)
     assert StereoHandTracker(cam, **kw).palm_fitter is not None
     assert StereoHandTracker(cam, correspondence="dense").palm_fitter is None
@@ -113,3 +181,7 @@ def test_palm_fit_hint_reaches_the_tracker_and_bad_ones_are_refused(tmp_path):
                        tmp_path / "r.json")           # no dense pairing: no segment cloud
     with pytest.raises(ValueError, match="palm_fit"):
         StereoHandTracker(cam, palm_fit=-0.1)
+    for bad in (0, 1.5):
+        with pytest.raises(ValueError, match="palm_fit_every"):
+            StereoHandTracker(cam, correspondence="dense", hand_point="segment", palm_fit=0.5,
+                              palm_fit_every=bad)

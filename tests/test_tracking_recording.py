@@ -89,8 +89,20 @@ def test_palm_fit_through_the_cli_follows_the_hand(recording, tmp_path, capsys):
     moved = np.linalg.norm(fitted.p_robot[both] - plain.p_robot[both], axis=1)
     assert np.nanmedian(moved) > 1e-4           # the fit did change the track
 
+    # fitted every 3rd frame (the default: every frame): a track of its own, as close
+    assert main(["track", str(recording), "--out", str(tmp_path / "every3.csv"),
+                 "--palm-fit", "0.5", "--palm-fit-every", "3"]) == 0
+    every3 = HandTrack.read_csv(tmp_path / "every3.csv")
+    err3, _ends = demo_errors(recording, every3)
+    assert np.median(err3) <= 0.03, f"median 3D error {np.median(err3):.3f} m"
+    assert np.nanmedian(np.linalg.norm(every3.p_robot[both] - fitted.p_robot[both],
+                                       axis=1)) > 1e-4
+
     assert main(["track", str(recording), "--out", str(tmp_path / "x.csv"),
                  "--palm-fit", "1.5"]) == 2
+    assert main(["track", str(recording), "--out", str(tmp_path / "x.csv"),
+                 "--palm-fit", "0.5", "--palm-fit-every", "0"]) == 2
+    assert "--palm-fit-every" in capsys.readouterr().err
     other = tmp_path / "visible"
     shutil.copytree(recording, other)
     meta = json.loads((other / "recording.json").read_text())

@@ -89,6 +89,12 @@ def run(args: argparse.Namespace) -> int:
                                      "tracking hints must set hand_point 'segment' and "
                                      "correspondence 'dense'", src / "recording.json")
             kw["palm_fit"] = args.palm_fit
+        if args.palm_fit_every is not None:
+            if args.palm_fit_every < 1:
+                from demograsp.errors import RecordingError
+                raise RecordingError(f"--palm-fit-every must be a whole number >= 1, not "
+                                     f"{args.palm_fit_every}", src)
+            kw["palm_fit_every"] = args.palm_fit_every
         track = track_recording(src, features=args.features, raw=args.raw, progress=True, **kw)
         track.write_csv(args.out)
         print(f"wrote {args.out}", file=sys.stderr)
@@ -127,4 +133,8 @@ def register(subparsers) -> None:
                    help="recording mode, segment hand point: average the palm of a hand model "
                         "fitted to the hand's dense stereo cloud in at weight W (0-1; default: "
                         "the recording's hint palm_fit_weight, else off)")
+    p.add_argument("--palm-fit-every", metavar="N", type=int, default=None,
+                   help="recording mode, with the hand-model fit: fit every N frames and keep "
+                        "its shift in between (default: the recording's hint palm_fit_every, "
+                        "else 1: every frame)")
     p.set_defaults(func=run)

@@ -10,24 +10,39 @@ How: the hand model (`synth.hand`, a generic adult right hand, posed with MuJoCo
 on its surface once per candidate posture: the open hand and the four grasp pre-shapes at
 apertures 0.5 and 1. Each frame, `PalmFitter.update` fits the camera-facing side of the model
 to the cloud by trimmed point-to-plane ICP. It starts from the last frame's pose, moved with
-the segment centre, and tries the open hand, the cylindrical and spherical pre-shapes at 0.5
-and the last frame's posture; the lowest residual wins. A fit whose palm lies more than `gate`
-from the tracker's own palm estimate (segment centre + offset), or whose residual jumps, is
-searched again from the cloud's principal frame (16 orientations x 3 depths, at most every
-`search_every` frames). A fit that still fails the gate is not used.
+the segment centre, and from that pose moved onto the tracker's own palm estimate, and tries
+the open hand, the cylindrical and spherical pre-shapes at 0.5, the last frame's posture and
+that posture's other aperture. The lowest cost wins: the residual plus what the pose says the
+cameras saw through (`SurfaceModels.violation` against the left view's depth around the hand,
+`DepthWindow`). A fit whose palm lies more than `gate` from the tracker's palm estimate
+(segment centre + offset), whose residual jumps, or that is seen through too much, is searched
+again from the cloud's principal frame (16 orientations x 3 depths, at most every
+`search_every` frames). A fit that still fails is not used.
+
+Why the depth: on the frames where the cloud-only fit went wrong (a turned hand, a closed
+posture slid along a flat hand) its residual was no higher than the true pose's, because the
+object hides most of the hand. What tells them apart is free space: a wrong pose puts model
+points where the cameras saw the table or the wall through them. Replayed on the captured
+clouds of bottle30 (640): on the 106 frames where the cloud-only fit was > 2 cm off, 36 % of
+its points were seen through, against 6 % for the true pose; with the depth in the choice and
+the gate, the accepted fits' median error went from 1.27 to 0.61 cm.
 
 What it is for (`StereoHandTracker(palm_fit=...)`): the fitted palm and the segment-based palm
-err in different ways (the fit drifts in the plane of a flat hand and can take a turned hand
-for the true one; the segment centre wanders with the visible part), so their mean can be
-closer than either. Measured (benchmarks/bench_stereo.py --palm-fit 0.5): better on the box
-recordings (held-out 640 median 1.10 -> 0.90 cm), not overall (11 of 27 better, 14 worse;
-details at `StereoHandTracker`), so the tracker leaves it off unless asked.
+err in different ways (the fit can still slide along a flat hand or keep a wrong posture; the
+segment centre wanders with the visible part), so their mean is closer than either. Measured
+(benchmarks/bench_stereo.py --palm-fit 0.5, the 27 held-out 640x480 recordings tracked both
+ways in one run): median 1.26 -> 1.08 cm, 21 better and 3 worse; at 320x240 no change (1.56
+-> 1.57 cm, 1 better, 1 worse; not looked into); on 17 recordings of the development seeds
+30-35 (replayed on their captured clouds) 1.59 -> 1.49 cm, 12 better, none worse. It costs
+about two thirds of the pairs per second, so the tracker leaves it off unless asked (details
+at `StereoHandTracker`).
 
 Against the benchmark's fit (benchmarks/bench_palm_fit.py: point-to-point, ~6 points per cm^2,
 9 postures x 12 iterations, 250-430 ms a frame) this one converges in fewer iterations
 (point-to-plane), samples the model at ~1 point per cm^2, keeps each posture's KD-tree in the
-hand frame (built once, the cloud is moved instead) and tries 3-4 postures a frame: 14-21 ms a
-frame on the shared 2-core machine, searches included.
+hand frame (built once, the cloud is moved instead) and tries 3-5 postures from two starts a
+frame: about 25-30 ms a frame on the shared 2-core machine, searches included (12-21 ms before
+the depth test and the second start; the searches, 51 short ICPs each, are most of it).
 
 The model is a generic hand: a user's hand of another size shifts the fit by part of the size
 difference.
@@ -49,8 +64,14 @@ CANDIDATES: tuple[tuple[str, str | None, float], ...] = (
     ("lateral0.5", "lateral", 0.5), ("lateral1", "lateral", 1.0))
 # tried every frame besides the last frame's posture: the open hand and two pre-shapes
 ALWAYS = (0, 1, 3)
+# each candidate's sibling: the same grasp at the other aperture (the open hand: itself), tried
+# with it so that a closing hand can go from one aperture to the other between searches
+SIBLING = tuple(next((j for j, d in enumerate(CANDIDATES) if d[1] == c[1] and j != i), i)
+                if c[1] is not None else i for i, c in enumerate(CANDIDATES))
 # model surface points per m^2: about 1 per cm^2 -> ~1500 points a posture
 SURFACE_DENSITY = 1.0e4
+# free space (`SurfaceModels.violation`): depths this far (m) from a model point are on it
+FREE_SPACE_TOL = 0.02
 
 
 @dataclass
@@ -228,6 +249,78 @@ class SurfaceModels:
             R = R @ dR.T
         return R, t, rms
 
+    def violation(self, k: int, R: np.ndarray, t: np.ndarray, window: "DepthWindow",
+                  tol: float = FREE_SPACE_TOL) -> float:
+        """The share of posture k's camera-facing points at pose (R, t) that the cameras saw
+        through: where `window` has a depth there, it lies more than `tol` behind the model
+        point, or at the point's depth but not on the hand. Points the window has no depth for
+        do not count; points with something nearer in front of them are hidden (the object),
+        not seen through, and count as fine. 0 for a pose that explains what was seen."""
+        P, N, PN = self.points[k], self.normals[k], self.pn[k]
+        visible = N @ -(R.T @ t) - PN > 0
+        X = P[visible] @ R.T + t
+        z, hand = window.lookup(X)
+        known = np.isfinite(z)
+        if not known.any():
+            return 0.0
+        d = z[known] - X[known, 2]
+        seen_through = (d > tol) | ((np.abs(d) <= tol) & ~hand[known])
+        return float(np.mean(seen_through))
+
+
+@dataclass
+class DepthWindow:
+    """The left view's dense depth around the hand, on the dense matcher's pixel grid: what
+    the cameras saw at each pixel (`z`, m; NaN where no disparity was found) and whether the
+    hand's colour model took that pixel for hand (`hand`). Built from the points of
+    `stereo.dense_hand_points` (`from_points`); `K` is the left camera's intrinsic matrix.
+
+    Why: the cloud alone cannot tell a model pose whose parts lie where the cameras saw the
+    background *through* them from one whose parts are hidden behind the object; a depth image
+    can (`SurfaceModels.violation`)."""
+    z: np.ndarray
+    hand: np.ndarray
+    x0: int
+    y0: int
+    step: int
+    K: np.ndarray
+
+    @classmethod
+    def from_points(cls, xy: np.ndarray, z: np.ndarray, hand: np.ndarray, K: np.ndarray,
+                    step: int) -> "DepthWindow | None":
+        """From pixels `xy` (N, 2; integers on a grid of `step`), their depths `z` (N,) and
+        hand flags (N,); None without points."""
+        xy = np.asarray(xy)
+        if len(xy) == 0:
+            return None
+        xs, ys = xy[:, 0].astype(int), xy[:, 1].astype(int)
+        x0, y0, step = int(xs.min()), int(ys.min()), max(1, int(step))
+        gx, gy = (xs - x0) // step, (ys - y0) // step
+        Z = np.full((int(gy.max()) + 1, int(gx.max()) + 1), np.nan, np.float32)
+        H = np.zeros(Z.shape, bool)
+        Z[gy, gx] = z
+        H[gy, gx] = hand
+        return cls(Z, H, x0, y0, step, np.asarray(K, float))
+
+    def lookup(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The observed depth (NaN: none, or outside the window) and hand flag at the pixel of
+        each left-camera point X (N, 3)."""
+        K = self.K
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = K[0, 0] * X[:, 0] / X[:, 2] + K[0, 2]
+            v = K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]
+        ok = np.isfinite(u) & np.isfinite(v) & (X[:, 2] > 0)
+        gx = np.zeros(len(X), int)
+        gy = np.zeros(len(X), int)
+        gx[ok] = np.rint((u[ok] - self.x0) / self.step).astype(int)
+        gy[ok] = np.rint((v[ok] - self.y0) / self.step).astype(int)
+        ok &= (gx >= 0) & (gy >= 0) & (gx < self.z.shape[1]) & (gy < self.z.shape[0])
+        z = np.full(len(X), np.nan)
+        hand = np.zeros(len(X), bool)
+        z[ok] = self.z[gy[ok], gx[ok]]
+        hand[ok] = self.hand[gy[ok], gx[ok]]
+        return z, hand
+
 
 def _quarter_turns() -> list[np.ndarray]:
     """4 sign flips (proper rotations) x 4 quarter turns about the third axis."""
@@ -246,12 +339,14 @@ TURNS = _quarter_turns()
 @dataclass
 class PalmFit:
     """One frame's fit: palm centre (camera frame, m), hand axes, trimmed residual (m), the
-    candidate posture's name, and whether it passed the gate."""
+    candidate posture's name, whether it passed the gate, and the share of the model the
+    cameras saw through (`SurfaceModels.violation`; 0 without a depth window)."""
     palm: np.ndarray
     R: np.ndarray
     residual: float
     posture: str
     accepted: bool
+    violation: float = 0.0
 
 
 @dataclass
@@ -261,12 +356,17 @@ class PalmFitter:
     `points`: cloud points used per frame (a random subset); `iters`: ICP iterations per
     candidate; `gate` (m): the largest distance from the tracker's palm estimate a fit may have;
     `residual_jump`: a residual this many times the recent median triggers a search;
-    `search_every`: frames between two searches at least."""
+    `search_every`: frames between two searches at least. With a depth window
+    (`update(window=...)`), `free_space` (m of residual per unit of `SurfaceModels.violation`)
+    weighs what a pose says the cameras saw through into the choice between candidate poses,
+    and a fit seen through more than `max_violation` is searched again and not used."""
     points: int = 200
     iters: int = 4
     gate: float = 0.03
     residual_jump: float = 1.5
-    search_every: int = 5
+    search_every: int = 2
+    free_space: float = 0.05
+    max_violation: float = 0.1
     seed: int = 0
     models: SurfaceModels = field(default_factory=SurfaceModels.shared, repr=False)
 
@@ -284,12 +384,21 @@ class PalmFitter:
         self._residuals: deque = deque(maxlen=30)       # accepted fits' residuals
         self._since_search = self.search_every
 
+    def _scored(self, fit: tuple, k: int, window: "DepthWindow | None") -> tuple:
+        """(R, t, residual, k, cost, violation) of an ICP result: the cost is the residual
+        plus `free_space` x the share of the model seen through (no window: 0)."""
+        R, t, res = fit
+        if not np.isfinite(res):
+            return R, t, res, k, np.inf, 1.0
+        v = 0.0 if window is None else self.models.violation(k, R, t, window)
+        return R, t, res, k, res + self.free_space * v, v
+
     def _search(self, cloud: np.ndarray, pts: np.ndarray, centre: np.ndarray,
-                anchor: np.ndarray) -> tuple | None:
+                anchor: np.ndarray, window: "DepthWindow | None") -> tuple | None:
         """ICP from the cloud's principal frame x 16 turns (and the last pose's orientation),
         the palm at `anchor` and 1.5 cm either side of it along the viewing ray, in the current
-        posture; the best one refined in the open hand, the two pre-shapes and the current
-        posture."""
+        posture; of the 8 lowest residuals the lowest cost is refined in the open hand, the two
+        pre-shapes and the current posture."""
         from demograsp.tracking.stereo import HAND_AXES_RATIO, principal_frame
 
         axes = principal_frame(np.cov(pts.T), centre / np.linalg.norm(centre),
@@ -302,20 +411,19 @@ class PalmFitter:
         self.searches += 1
         self._since_search = 0
         u = anchor / np.linalg.norm(anchor)
-        best = None
-        for R0 in starts:
-            for dd in (-0.015, 0.0, 0.015):
-                r = self.models.icp(self._k, cloud, R0, anchor + dd * u, iters=self.iters)
-                if best is None or r[2] < best[2]:
-                    best = (*r, self._k)
-        return min(((*self.models.icp(k, cloud, best[0], best[1], iters=6), k)
-                    for k in sorted({*ALWAYS, self._k})), key=lambda f: f[2])
+        tried = [self.models.icp(self._k, cloud, R0, anchor + dd * u, iters=self.iters)
+                 for R0 in starts for dd in (-0.015, 0.0, 0.015)]
+        tried.sort(key=lambda f: f[2])
+        best = min((self._scored(f, self._k, window) for f in tried[:8]), key=lambda f: f[4])
+        return min((self._scored(self.models.icp(k, cloud, best[0], best[1], iters=6), k, window)
+                    for k in sorted({*ALWAYS, self._k})), key=lambda f: f[4])
 
     def update(self, pts: np.ndarray, centre: np.ndarray, palm_guess: np.ndarray,
-               tracking: bool = True) -> PalmFit | None:
+               tracking: bool = True, window: "DepthWindow | None" = None) -> PalmFit | None:
         """Fit this frame's segment cloud `pts` (N, 3; camera frame, m) with segment centre
         `centre` and the tracker's own palm estimate `palm_guess`; `tracking` False starts
-        afresh. Returns None when nothing could be fitted."""
+        afresh; `window` the left view's depth around the hand, if known. Returns None when
+        nothing could be fitted."""
         pts = np.asarray(pts, float)
         if not tracking:
             self.reset()
@@ -327,26 +435,30 @@ class PalmFitter:
         self._since_search += 1
         best = None
         if self._R is not None:
-            t0 = self._t + (centre - self._centre)        # moved with the segment
-            for k in sorted({*ALWAYS, self._k}):
-                r = self.models.icp(k, cloud, self._R, t0, iters=self.iters)
-                if best is None or r[2] < best[2]:
-                    best = (*r, k)
-        bad = best is None or not np.isfinite(best[2]) \
+            # from the last pose moved with the segment, and moved onto the tracker's palm
+            # (a wrong posture can hold the fit a few cm off along a flat hand)
+            t0 = self._t + (centre - self._centre)
+            best = min((self._scored(self.models.icp(k, cloud, self._R, ts, iters=self.iters),
+                                     k, window)
+                        for k in sorted({*ALWAYS, self._k, SIBLING[self._k]})
+                        for ts in (t0, palm_guess)),
+                       key=lambda f: f[4])
+        bad = best is None or not np.isfinite(best[2]) or best[5] > self.max_violation \
             or float(np.linalg.norm(best[1] - palm_guess)) > self.gate \
             or (len(self._residuals) > 5
                 and best[2] > self.residual_jump * float(np.median(self._residuals)))
         if bad and (best is None or self._since_search >= self.search_every):
-            s = self._search(cloud, pts, centre, palm_guess)
-            if s is not None and (best is None or s[2] < best[2]):
+            s = self._search(cloud, pts, centre, palm_guess, window)
+            if s is not None and (best is None or s[4] < best[4]):
                 best = s
         if best is None or not np.isfinite(best[2]):
             self.reset()
             return None
-        R, t, res, k = best
+        R, t, res, k, _cost, viol = best
         self._R, self._t, self._k, self._centre = R, t, k, np.array(centre, float)
-        accepted = float(np.linalg.norm(t - palm_guess)) <= self.gate
+        accepted = float(np.linalg.norm(t - palm_guess)) <= self.gate \
+            and viol <= self.max_violation
         if accepted:
             self._residuals.append(res)
         return PalmFit(palm=t.copy(), R=R, residual=res, posture=self.models.names[k],
-                       accepted=accepted)
+                       accepted=accepted, violation=viol)

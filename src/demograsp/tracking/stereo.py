@@ -57,8 +57,9 @@ parts of the hand in view change. A fit of the hand model to the segment cloud
 (benchmarks/bench_palm_fit.py) puts the palm at 0.56-0.87 cm median per frame while it holds
 the pose. But it falls into wrong basins for runs of frames, so used alone it is worse than
 this on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). `palm_fit` (hint
-`palm_fit_weight`, `handfit.PalmFitter`) averages a gated, faster fit into the segment-based
-palm instead; it is off by default (numbers at `StereoHandTracker`).
+`palm_fit_weight`, `handfit.PalmFitter`) averages a gated, faster fit, whose poses are also
+judged by the depth image, into the segment-based palm instead: held-out 640 median 1.26 ->
+1.08 cm, at a third of the speed, so it is off by default (numbers at `StereoHandTracker`).
 """
 
 from __future__ import annotations
@@ -251,6 +252,11 @@ def _left_points(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
     return np.c_[(xs - K[0, 2]) * Z / K[0, 0], (ys - K[1, 2]) * Z / K[1, 1], Z]
 
 
+def _dense_step(width: int) -> int:
+    """`dense_hand_points`' default pixel step: 2 from 480 px wide, else 1."""
+    return 2 if width >= 480 else 1
+
+
 def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: TrackState,
                       camera: StereoCamera, disparity_guess: float,
                       search: int | None = None, block: int | None = None,
@@ -274,7 +280,7 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     H, W = left_gray.shape[:2]
     search = max(8, int(round(16 * W / 640.0))) if search is None else int(search)
     block = (5 if W >= 480 else 3) if block is None else int(block)
-    step = (2 if W >= 480 else 1) if step is None else max(1, int(step))
+    step = _dense_step(W) if step is None else max(1, int(step))
     x0, y0, x1, y1 = (int(v) for v in state.region)
     num = 16 * max(1, int(np.ceil(2 * search / 16.0)))
     lo = max(int(np.floor(disparity_guess)) - num // 2, 0)
@@ -355,6 +361,10 @@ HAND_AXES_RATIO = 1.5
 # farther than this (degrees) from `hand_offset_ref` the per-frame offset is not believed
 HAND_OFFSET_MAX_DEG = 45.0
 SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as table
+# the hand-model fit (`palm_fit`) runs every this many frames, the shift it found kept between
+# (3: 1.5-2x the pairs per second of 1, but 640 held-out median 1.08 -> 1.10 cm, 22 -> 18 of 36
+# recordings better than without the fit)
+PALM_FIT_EVERY = 1
 
 
 def curl_shortening(cov: np.ndarray, extent: float) -> float:
@@ -511,7 +521,8 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
                        visible_radius: float = 0.12, gain: np.ndarray | None = None,
                        floor: tuple[np.ndarray, float] | None = None,
                        above: float = SEGMENT_ABOVE_TABLE,
-                       offset_frame: np.ndarray | None = None, return_cov: bool = False):
+                       offset_frame: np.ndarray | None = None, return_cov: bool = False,
+                       return_window: bool = False):
     """The 3D centre (left camera frame, m) of the whole visible hand segment, and the
     visible-hand centre it starts from: the dense points (`dense_hand_points`) of a window
     `sigmas` tracker-sigmas wide; the visible-hand centre is `hand_centroid_3d` over the
@@ -527,6 +538,9 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
     Returns the segment centre, or with `return_cov` (qualifying points (N, 3), segment
     centre, their 3x3 covariance in the ball, visible centre); NaN where too few points
     qualify (the segment centre is the visible one when too few segment points are left).
+    `return_window` (with `return_cov`): the window's depth image as well
+    (`handfit.DepthWindow`: every pixel with a disparity, hand where the posterior qualifies;
+    None without points), for the hand-model fit's free-space test.
 
     Why: the step-2-weighted centre of the 2.5-sigma region follows where the ellipse sits on
     the hand (toward the fingers on one recording, the wrist on another), so its offset to
@@ -544,8 +558,18 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
                       iterations=state.iterations, score=state.score, lost=state.lost)
     pts, wp, xy = dense_hand_points(left_gray, right_gray, wide, camera, disparity_guess,
                                     search=search, n_sigma=sigmas, return_pixels=True)
+    window = None
+    if return_window:
+        from demograsp.tracking.handfit import DepthWindow
+
+        window = DepthWindow.from_points(xy, pts[:, 2], wp >= posterior, camera.K1,
+                                         _dense_step(left_gray.shape[1]))
+
+    def out(*r):
+        return r + (window,) if return_window else r
+
     if len(pts) == 0:
-        return (pts, nan3, nan33, nan3) if return_cov else nan3
+        return out(pts, nan3, nan33, nan3) if return_cov else nan3
     # the visible-hand centre: the tracker's own region, ellipse and weights
     x0, y0, x1, y1 = (int(v) for v in state.region)
     ix, iy = xy[:, 0].astype(int), xy[:, 1].astype(int)
@@ -560,19 +584,19 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
         wv[ok] *= np.asarray(gain)[iy[ok], ix[ok]]
     p_vis, cov_vis = hand_centroid_3d(pts, wv, prior, radius=visible_radius, return_cov=True)
     if not np.all(np.isfinite(p_vis)):
-        return (pts[:0], nan3, nan33, nan3) if return_cov else nan3
+        return out(pts[:0], nan3, nan33, nan3) if return_cov else nan3
     keep = wp >= posterior
     if floor is not None:
         keep &= pts @ np.asarray(floor[0], float) + float(floor[1]) >= above
     seg = pts[keep]
     p, cov = hand_centroid_3d(seg, np.ones(len(seg)), p_vis, radius=radius, return_cov=True)
     if not np.all(np.isfinite(p)):
-        return (pts[wv > 0], p_vis, cov_vis, p_vis) if return_cov else p_vis
+        return out(pts[wv > 0], p_vis, cov_vis, p_vis) if return_cov else p_vis
     if offset_frame is not None:
         off = frame_offset(cov, p, offset_frame)
         if np.all(np.isfinite(off)):
             p = p + off
-    return (seg, p, cov, p_vis) if return_cov else p
+    return out(seg, p, cov, p_vis) if return_cov else p
 
 
 def background_gain(gray: np.ndarray, background: np.ndarray, known: np.ndarray,
@@ -1015,20 +1039,26 @@ class StereoHandTracker:
     640 2.84 -> 5.55 / 2.89 / 3.27 / 3.27 and bottle12 320 1.68 -> 1.68 / 1.68 / 1.96 / 2.04:
     no threshold is safe, 0.75 only by luck of these recordings).
 
-    `palm_fit` (0-1, default 0 = off; needs `hand_point="segment"` and dense pairing): each
-    frame `handfit.PalmFitter` fits the hand model to the segment cloud and, where its palm
-    lies within 3 cm of the segment-based palm (centre + offset), the two are averaged with
-    this weight on the fit. The two err differently (the fit slides in the plane of a flat
-    hand and can take a turned hand for the true one; the segment centre moves with the
-    visible part), which their mean uses. Measured, 0.5 (benchmarks/bench_stereo.py
-    --palm-fit 0.5, filter seeds 0-2): on the 27 held-out 640 recordings the median went
-    1.26 -> 1.17 cm (box 1.10 -> 0.90, bottle 1.70 -> 1.63, book 1.10 -> 1.05), but 11
-    recordings got better and 14 worse (book4 0.65 -> 1.05, bottle3 1.03 -> 1.40; box21
-    1.27 -> 0.63, box25 1.34 -> 0.78); 320: 1.56 -> 1.62 (6 of 9 worse); 16 640 recordings
-    of the development seeds 30-35 (the fit replayed on their captured clouds) 1.60 -> 1.63,
-    weights 0.3 / 0.7 there 1.57 / 1.70. A prior drawing the fit to the segment-based palm
-    made the mean worse (1.27 -> 1.42 on 5 of them: the errors no longer differ). It costs
-    ~23 ms a pair (27.6 against 76.8 pairs/s in one run), so it stays off.
+    `palm_fit` (0-1, default 0 = off; needs `hand_point="segment"` and dense pairing): every
+    `palm_fit_every` frames `handfit.PalmFitter` fits the hand model to the segment cloud,
+    judging its candidate poses also by the left view's depth around the hand (a pose the
+    cameras saw the background through is wrong, `handfit.DepthWindow`); where the fit is
+    accepted (within 3 cm of the segment-based palm, little seen through) the two palms are
+    averaged with this weight on the fit, and that shift is kept until the next fit. The two
+    err differently (the fit can slide along a flat hand; the segment centre moves with the
+    visible part), which their mean uses. Measured, 0.5 every frame (benchmarks/bench_stereo.py
+    --palm-fit 0.5, filter seeds 0-2, both ways in one run): the 27 held-out 640 recordings
+    1.26 -> 1.08 cm median (12 of 27 <= 1 cm against 7; box 1.10 -> 0.77, book 1.10 -> 0.82,
+    bottle 1.70 -> 1.51), 21 better and 3 worse (bottle3 1.03 -> 1.19, book4 0.65 -> 0.80,
+    book23 1.56 -> 1.64); frames > 5 cm bottle18 6.3 -> 6.0, bottle22 3.7 -> 2.7, bottle23
+    0.3 -> 1.0; 320: 1.56 -> 1.57 (1 better, 1 worse). Development seeds 30-35 (17 at 640,
+    replayed on their captured clouds): 1.59 -> 1.49, 12 better, none worse. The same fit
+    without the depth (the cloud's residual alone chose the pose, as before): 1.17 cm, 11
+    better and 14 worse. Every 3rd frame: 1.10 cm, 18 of 36 better and 8 worse, for 1.5-2x the
+    pairs per second of every frame. A prior drawing the fit to the segment-based palm made
+    the mean worse (1.27 -> 1.42 on 5 development recordings: the errors no longer differ). It
+    costs ~25-30 ms a pair (23 against 57 pairs/s in the run above, median over the 640
+    recordings including decoding), so it stays off.
 
     `reacquire_dense` (dense pairing): views re-acquired together (`_reacquire`) are paired
     densely too (`_dense_pair`, kept when its 3D point is in the workspace) where no tracked
@@ -1066,7 +1096,7 @@ class StereoHandTracker:
                  depth_model_table: float = 0.0, pair_disparity_tol: float = 12.0,
                  regrow_area: float = 0.008, regrow_every: int = 5,
                  regrow_near: float = 0.15, palm_fit: float = 0.0,
-                 reacquire_dense: bool = True) -> None:
+                 palm_fit_every: int = PALM_FIT_EVERY, reacquire_dense: bool = True) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -1098,6 +1128,12 @@ class StereoHandTracker:
         self.reacquire_dense = bool(reacquire_dense)
         self._dense_age = np.inf
         self.palm_fit = float(palm_fit)
+        if int(palm_fit_every) != palm_fit_every or palm_fit_every < 1:
+            raise ValueError(f"palm_fit_every must be a whole number >= 1, not "
+                             f"{palm_fit_every!r}")
+        self.palm_fit_every = int(palm_fit_every)
+        self._fit_age = 0                            # frames since the last fit
+        self._fit_shift: np.ndarray | None = None    # its palm - the segment-based palm
         self.palm_fitter = None
         if self.palm_fit > 0:
             if hand_point != "segment" or self.correspondence != "dense":
@@ -1569,11 +1605,12 @@ class StereoHandTracker:
         centre is kept as the next frame's start (`prior` None: start afresh)."""
         assert self.left_tracker is not None
         vis_prior = self._vis_last if prior is not None else None
-        pts, p, cov, self._vis_last = segment_hand_point(
+        pts, p, cov, self._vis_last, *window = segment_hand_point(
             gray[0], gray[1], left, st_l, self.left_tracker, self.camera, guess, vis_prior,
             search=search, visible_radius=self.dense_radius, gain=gain, return_cov=True,
             floor=None if self.table_z is None else (self.robot_T_left[2, :3],
-                                                     self.robot_T_left[2, 3] - self.table_z))
+                                                     self.robot_T_left[2, 3] - self.table_z),
+            return_window=self.palm_fitter is not None)
         self._seg_last = p                   # the next frame's depth guess: without the offset
         if self.hand_offset is not None and np.all(np.isfinite(p)):
             off = self._palm_offset(p, cov, prior is not None, pts)
@@ -1581,10 +1618,17 @@ class StereoHandTracker:
                 p = p + off
             self._off_last = off
         if self.palm_fitter is not None and np.all(np.isfinite(p)):
-            # the hand model fitted to the segment cloud: its palm and this one averaged
-            fit = self.palm_fitter.update(pts, self._seg_last, p, tracking=prior is not None)
-            if fit is not None and fit.accepted:
-                p = (1.0 - self.palm_fit) * p + self.palm_fit * fit.palm
+            # the hand model fitted to the segment cloud (every `palm_fit_every` frames): its
+            # palm and this one averaged; between fits the last fit's shift is kept (what the
+            # segment-based palm misses changes slowly, with the pose)
+            self._fit_age += 1
+            if prior is None or self._fit_age >= self.palm_fit_every:
+                fit = self.palm_fitter.update(pts, self._seg_last, p,
+                                              tracking=prior is not None, window=window[0])
+                self._fit_age = 0
+                self._fit_shift = fit.palm - p if fit is not None and fit.accepted else None
+            if self._fit_shift is not None:
+                p = p + self.palm_fit * self._fit_shift
         v = self._vis_last
         if np.all(np.isfinite(v)) and v[2] > 0:
             # the visible centre off the tracked ellipse (2.5 sigma): not believed (the segment
@@ -2400,6 +2444,8 @@ def hint_tracker_kwargs(hints: dict) -> dict:
         kw["hand_offset_linear"] = dict(hints["palm_offset_linear"])
     if "palm_fit_weight" in hints:
         kw["palm_fit"] = float(hints["palm_fit_weight"])
+    if "palm_fit_every" in hints:
+        kw["palm_fit_every"] = int(hints["palm_fit_every"])
     return kw
 
 
@@ -2430,7 +2476,9 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     k x 3, "bias": 3} (robot frame, m): a linear correction of that per-frame offset from the
     segment cloud's `cloud_descriptors` (`StereoHandTracker` `hand_offset_linear`);
     `palm_fit_weight` (0-1): the weight of the palm of a hand model fitted to the segment cloud
-    in the mean with the segment-based palm (`StereoHandTracker` `palm_fit`, `handfit`)."""
+    in the mean with the segment-based palm (`StereoHandTracker` `palm_fit`, `handfit`);
+    `palm_fit_every` (whole number >= 1, default `PALM_FIT_EVERY`): fit every this many
+    frames, keeping the fit's shift in between."""
     from demograsp.errors import RecordingError
 
     h = (meta or {}).get("tracking") or {}
@@ -2474,6 +2522,12 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
                 out[key] = float(out[key])
             except (TypeError, ValueError):
                 raise RecordingError(f"tracking.{key} must be a number", source) from None
+    if "palm_fit_every" in out:
+        v = out["palm_fit_every"]
+        if isinstance(v, bool) or not isinstance(v, (int, float, str)) \
+                or not str(v).strip().isdigit() or int(str(v).strip()) < 1:
+            raise RecordingError("tracking.palm_fit_every must be a whole number >= 1", source)
+        out["palm_fit_every"] = int(str(v).strip())
     if not 0.0 <= out.get("palm_fit_weight", 0.0) <= 1.0:
         raise RecordingError("tracking.palm_fit_weight must be a weight in [0, 1]", source)
     if out.get("palm_fit_weight", 0.0) > 0 and not has_segment_cloud(out):
