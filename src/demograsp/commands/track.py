@@ -74,9 +74,10 @@ def run(args: argparse.Namespace) -> int:
     if src.is_dir() and (src / "recording.json").is_file():
         from demograsp.tracking.stereo import track_recording  # the 3D stage (stereo engineer)
 
+        from demograsp.errors import RecordingError
+
         kw = {}
         if args.palm_fit is not None:
-            from demograsp.errors import RecordingError
             from demograsp.recording import Recording
             from demograsp.tracking.stereo import has_segment_cloud, tracking_hints
 
@@ -91,7 +92,6 @@ def run(args: argparse.Namespace) -> int:
             kw["palm_fit"] = args.palm_fit
         if args.palm_fit_every is not None:
             if args.palm_fit_every < 1:
-                from demograsp.errors import RecordingError
                 raise RecordingError(f"--palm-fit-every must be a whole number >= 1, not "
                                      f"{args.palm_fit_every}", src)
             kw["palm_fit_every"] = args.palm_fit_every

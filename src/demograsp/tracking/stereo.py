@@ -2524,10 +2524,11 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
                 raise RecordingError(f"tracking.{key} must be a number", source) from None
     if "palm_fit_every" in out:
         v = out["palm_fit_every"]
-        if isinstance(v, bool) or not isinstance(v, (int, float, str)) \
-                or not str(v).strip().isdigit() or int(str(v).strip()) < 1:
+        whole = (isinstance(v, int) and not isinstance(v, bool)) \
+            or (isinstance(v, str) and v.strip().isdigit())
+        if not whole or int(v) < 1:
             raise RecordingError("tracking.palm_fit_every must be a whole number >= 1", source)
-        out["palm_fit_every"] = int(str(v).strip())
+        out["palm_fit_every"] = int(v)
     if not 0.0 <= out.get("palm_fit_weight", 0.0) <= 1.0:
         raise RecordingError("tracking.palm_fit_weight must be a weight in [0, 1]", source)
     if out.get("palm_fit_weight", 0.0) > 0 and not has_segment_cloud(out):
