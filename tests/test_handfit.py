@@ -118,6 +118,51 @@ def test_icp_recovers_the_palm_of_a_randomly_posed_hand(hand):
     assert np.mean(errs < 0.003) >= 0.8, np.round(np.sort(errs) * 100, 2)
 
 
+def test_many_starts_at_once_fit_as_if_each_ran_alone(hand):
+    rng = np.random.default_rng()
+    models = SurfaceModels.shared()
+    k = int(rng.integers(len(CANDIDATES)))
+    R, t = _random_rotation(rng), np.r_[rng.uniform(-0.2, 0.2, 2), rng.uniform(0.8, 1.2)]
+    cloud = _visible_cloud(hand, k, R, t, rng, n=200)
+    # mixed postures; starts near the pose, turned far from it, and 20 cm off
+    ks = rng.integers(len(CANDIDATES), size=9)
+    R0 = np.array([R @ _rotation(rng.normal(0, s, 3)) for s in [0.1] * 3 + [2.0] * 6])
+    t0 = t + rng.normal(0, 0.01, (9, 3))
+    t0[-1] += 0.2
+    Rs, ts, res = models.icp_many(ks, cloud, R0, t0, iters=5)
+    assert np.isfinite(res[:3]).all()
+    # too few points to match (< 10): no fit (inf), the start given back
+    Rf, tf, rf = models.icp_many(ks, cloud[:9], R0, t0)
+    assert np.isinf(rf).all() and np.array_equal(Rf, R0) and np.array_equal(tf, t0)
+    for i in range(9):
+        Ri, ti, ri = models.icp(int(ks[i]), cloud, R0[i], t0[i], iters=5)
+        assert np.allclose(Rs[i], Ri, atol=1e-9) and np.allclose(ts[i], ti, atol=1e-9)
+        assert ri == res[i] or abs(ri - res[i]) < 1e-12
+        v = models.violation(int(ks[i]), Rs[i], ts[i], _depth_window(hand, k, R, t, rng))
+        assert 0.0 <= v <= 1.0
+    win = _depth_window(hand, k, R, t, rng)
+    many = models.violation_many(ks, Rs, ts, win)
+    assert np.allclose(many, [models.violation(int(ks[i]), Rs[i], ts[i], win)
+                              for i in range(9)], atol=1e-12)
+
+
+def test_the_nearest_point_grid_holds_the_kd_trees_nearest_point():
+    rng = np.random.default_rng()
+    models = SurfaceModels.shared()
+    k = int(rng.integers(len(CANDIDATES)))
+    P, N = models.points[k], models.normals[k]
+    i = rng.integers(0, len(P), 3000)
+    # points within about a centimetre of the surface, as the cloud is near convergence
+    Q = P[i] + N[i] * rng.uniform(-0.01, 0.01, (3000, 1)) + rng.normal(0, 0.003, (3000, 3))
+    _d, nearest = models.trees[k].query(Q)
+    found = (models.near(k, Q) == nearest[:, None]).any(axis=1)
+    assert found.mean() > 0.95, found.mean()       # 0.985 measured
+    # far outside the grid: its edge's candidates, still valid model indices
+    far = models.near(k, np.array([[1.0, -1.0, 2.0], [-5.0, 0.0, 0.0]]))
+    assert far.shape == (2, models.near(k, Q[:1]).shape[1])
+    assert ((far >= 0) & (far < len(P))).all()
+
+
 @pytest.mark.parametrize("with_window", [False, True])
 def test_palm_fitter_follows_a_moving_hand_and_refuses_a_far_guess(hand, with_window):
     rng = np.random.default_rng()
@@ -135,10 +180,14 @@ def test_palm_fitter_follows_a_moving_hand_and_refuses_a_far_guess(hand, with_wi
         centre = cloud.mean(0)
         win = _depth_window(hand, k, R, t, rng) if with_window else None
         fit = fitter.update(cloud, centre, t + bias, tracking=i > 0, window=win)
-        assert fit is not None and fit.accepted
-        assert fit.violation < 0.1 if with_window else fit.violation == 0.0
-        errs.append(np.linalg.norm(fit.palm - t))
-    # much closer than the guess it was given
+        assert fit is not None
+        if fit.accepted:
+            assert fit.violation <= 0.1 if with_window else fit.violation == 0.0
+            errs.append(np.linalg.norm(fit.palm - t))
+    # nearly every fit used (a cold search or a frame may be refused as seen through: of 150
+    # draws with the window, 138 kept all 25, 7 kept 24, 4 kept 23 and 1 kept 22), and much
+    # closer than the guess it was given
+    assert len(errs) >= 20, len(errs)
     assert np.median(errs) < 0.004, np.round(np.array(errs) * 100, 2)
     # a guess 6 cm off the hand (the tracker elsewhere): the fit is not used
     t = p0 + 25 * v

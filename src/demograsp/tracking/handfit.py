@@ -31,18 +31,23 @@ What it is for (`StereoHandTracker(palm_fit=...)`): the fitted palm and the segm
 err in different ways (the fit can still slide along a flat hand or keep a wrong posture; the
 segment centre wanders with the visible part), so their mean is closer than either. Measured
 (benchmarks/bench_stereo.py --palm-fit 0.5, the 27 held-out 640x480 recordings tracked both
-ways in one run): median 1.26 -> 1.08 cm, 21 better and 3 worse; at 320x240 no change (1.56
--> 1.57 cm, 1 better, 1 worse; not looked into); on 17 recordings of the development seeds
-30-35 (replayed on their captured clouds) 1.59 -> 1.49 cm, 12 better, none worse. It costs
-about two thirds of the pairs per second, so the tracker leaves it off unless asked (details
-at `StereoHandTracker`).
+ways in one run, every frame, the KD-tree version): median 1.26 -> 1.08 cm, 21 better and 3
+worse; at 320x240 no change (1.56 -> 1.57 cm, 1 better, 1 worse; not looked into). On the 18
+recordings of the development seeds 30-35 at 640: 1.59 -> 1.45 cm, every frame or every 2nd
+frame alike. The studio asks for it (weight 0.5, every 2nd frame) on recordings at least 480
+px wide (`synth.studio.PALM_FIT_HINTS`; held out, this version: 1.28 -> 1.12 cm, 17 better
+and 6 worse); the tracker leaves it off unless asked (details at `StereoHandTracker`).
 
-Against the benchmark's fit (benchmarks/bench_palm_fit.py: point-to-point, ~6 points per cm^2,
-9 postures x 12 iterations, 250-430 ms a frame) this one converges in fewer iterations
-(point-to-plane), samples the model at ~1 point per cm^2, keeps each posture's KD-tree in the
+Speed: against the benchmark's fit (benchmarks/bench_palm_fit.py: point-to-point, ~6 points
+per cm^2, 9 postures x 12 iterations, 250-430 ms a frame) this one converges in fewer
+iterations (point-to-plane), samples the model at ~1 point per cm^2, keeps each posture in the
 hand frame (built once, the cloud is moved instead) and tries 3-5 postures from two starts a
-frame: about 25-30 ms a frame on the shared 2-core machine, searches included (12-21 ms before
-the depth test and the second start; the searches, 51 short ICPs each, are most of it).
+frame. All of a frame's starts (10; a search's 51) run as one batched ICP (`icp_many`), and
+the nearest model points come from a voxel grid per posture (`near`) instead of KD-tree
+queries, which were most of the time: on box1 640 (150 frames, one core) the fit went from
+39 to 9 ms a frame, searches included (26 of them), and tracking with it from 19 to 48 pairs/s
+(61 every 2nd frame; 75-87 without the fit in the same runs). Building the 9 grids takes ~1.3 s
+once per process.
 
 The model is a generic hand: a user's hand of another size shifts the fit by part of the size
 difference.
@@ -72,6 +77,11 @@ SIBLING = tuple(next((j for j, d in enumerate(CANDIDATES) if d[1] == c[1] and j 
 SURFACE_DENSITY = 1.0e4
 # free space (`SurfaceModels.violation`): depths this far (m) from a model point are on it
 FREE_SPACE_TOL = 0.02
+# the nearest-point grid (`SurfaceModels.near`): voxel (m), margin around the hand (m), and how
+# many model points nearest each voxel's centre it keeps
+GRID_VOXEL = 0.005
+GRID_MARGIN = 0.04
+GRID_CANDIDATES = 8
 
 
 @dataclass
@@ -170,17 +180,25 @@ def kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _rotation(w: np.ndarray) -> np.ndarray:
     """Rodrigues: the rotation by the vector w (rad)."""
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3)
-    k = w / th
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+    return _rotations(np.asarray(w, float)[None])[0]
+
+
+def _rotations(w: np.ndarray) -> np.ndarray:
+    """`_rotation` of each row of w (B, 3): (B, 3, 3)."""
+    th = np.linalg.norm(w, axis=1)
+    k = w / np.where(th < 1e-12, 1.0, th)[:, None]
+    K = np.zeros((len(w), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(th)[:, None, None], (1.0 - np.cos(th))[:, None, None]
+    return np.eye(3) + s * K + c * (K @ K)
 
 
 class SurfaceModels:
-    """The hand's surface in each candidate posture, with a KD-tree per posture, built once
-    (hand frame: the trees never move; the cloud is brought into the hand frame instead)."""
+    """The hand's surface in each candidate posture (hand frame; `points`, `normals` (K, M, 3),
+    the same M points a posture: the sampling depends on the geoms' sizes, not the posture),
+    with a KD-tree and a nearest-point grid per posture, built once (the models never move; the
+    cloud is brought into the hand frame instead)."""
 
     _cache: "SurfaceModels | None" = None
 
@@ -192,19 +210,28 @@ class SurfaceModels:
         hand = hand_model()
         rng = np.random.default_rng(seed)
         self.names = [c[0] for c in CANDIDATES]
-        self.points, self.normals, self.trees, self.pn = [], [], [], []
+        points, normals = [], []
         for _name, grasp, aperture in CANDIDATES:
             q = HM.posture_vector("open") if grasp is None else \
                 HM.preshape(grasp, np.array([aperture]))[0]
             P, N = model_points(hand, q, rng, per_m2)
-            self.points.append(P)
-            self.normals.append(N)
-            self.trees.append(cKDTree(P))
-            self.pn.append(np.sum(P * N, axis=1))      # n . p, for the facing test
+            points.append(P)
+            normals.append(N)
+        self.points, self.normals = np.stack(points), np.stack(normals)
+        self.pn = np.sum(self.points * self.normals, axis=2)     # n . p, for the facing test
+        self.trees = [cKDTree(P) for P in self.points]
+        # `near`'s grids: per posture its corner, shape and first row in the (voxels, candidates)
+        # table of all postures (C order), filled on first use
+        lo = self.points.min(axis=1) - GRID_MARGIN
+        shape = np.ceil((self.points.max(axis=1) + GRID_MARGIN - lo) / GRID_VOXEL).astype(int) + 1
+        start = np.r_[0, np.cumsum(np.prod(shape, axis=1))]
+        self._grid = (lo, shape, start, np.zeros((int(start[-1]), GRID_CANDIDATES), np.int16))
+        self._filled = np.zeros(len(CANDIDATES), bool)
 
     @classmethod
     def shared(cls) -> "SurfaceModels":
-        """One instance per process (building takes ~0.1 s)."""
+        """One instance per process (building takes ~0.4 s; each posture's grid ~0.15 s more on
+        first use, 1.3 s for all 9)."""
         if cls._cache is None:
             cls._cache = cls()
         return cls._cache
@@ -212,41 +239,108 @@ class SurfaceModels:
     def __deepcopy__(self, memo: dict) -> "SurfaceModels":
         return self                   # read-only: a copied tracker shares it
 
+    def near(self, k, Q: np.ndarray) -> np.ndarray:
+        """Indices (..., GRID_CANDIDATES) of the model points nearest the voxel of each
+        hand-frame point Q (..., 3) in posture k (one for all, or one per row of Q (B, n, 3)):
+        the KD-tree's answer for the voxel's centre, looked up in a grid round the posture
+        (`GRID_MARGIN` beyond its points) built on its first use (~0.15 s). Points outside
+        the grid take its edge.
+
+        Why: the ICP asks ~10^4 nearest-neighbour queries a frame (10^5 in a search), and the
+        KD-tree's (~2 us a query with 8 neighbours on the shared machine) were the largest part
+        of the fit's time. Against the KD-tree's 8 nearest, the fit's palm came out the same
+        (200 random partial clouds from 9 degrees and 1 cm off: median error 0.43 against
+        0.46 cm); the candidates hold a point's true nearest model point for 99 % of the
+        points within a centimetre of the surface."""
+        lo, shape, start, idx = self._grid
+        ks = np.asarray(k, int)
+        for kk in np.unique(ks):
+            if not self._filled[kk]:
+                ijk = np.stack(np.meshgrid(*(np.arange(n) for n in shape[kk]), indexing="ij"),
+                               -1).reshape(-1, 3)
+                _d, nearest = self.trees[kk].query(lo[kk] + GRID_VOXEL * ijk, k=GRID_CANDIDATES)
+                idx[start[kk]:start[kk + 1]] = nearest
+                self._filled[kk] = True
+        Q = np.asarray(Q)
+        if ks.ndim:                                   # one posture per row: broadcast it
+            ks = ks.reshape(ks.shape + (1,) * (Q.ndim - 2))
+        lo, shape, first = lo[ks], shape[ks], start[ks]
+        v = np.clip(np.rint((Q - lo) * (1.0 / GRID_VOXEL)).astype(int), 0, shape - 1)
+        return np.take(idx, first + (v[..., 0] * shape[..., 1] + v[..., 1]) * shape[..., 2]
+                       + v[..., 2], axis=0)
+
     def icp(self, k: int, cloud: np.ndarray, R: np.ndarray, t: np.ndarray, iters: int = 4,
-            trim: float = 0.8, neighbours: int = 8) -> tuple[np.ndarray, np.ndarray, float]:
+            trim: float = 0.8) -> tuple[np.ndarray, np.ndarray, float]:
         """Trimmed point-to-plane ICP of posture k's camera-facing side (the camera at the
         origin) to `cloud` (N, 3) from the pose (R, t) (hand -> camera); returns the new pose
         and the trimmed RMS point distance (m) of the last matching (inf when fewer than 10
-        cloud points find a visible model point among their `neighbours` nearest).
-        Point-to-plane converges from ~2 cm off in 6-10 iterations, point-to-point in ~40."""
-        P, N, PN, tree = self.points[k], self.normals[k], self.pn[k], self.trees[k]
-        rows = np.arange(len(cloud))
-        rms = np.inf
+        cloud points find a camera-facing model point among their voxel's candidates).
+        Point-to-plane converges from ~2 cm off in 6-10 iterations, point-to-point in ~40.
+        One start of `icp_many`."""
+        Rs, ts, rms = self.icp_many([k], cloud, np.asarray(R)[None], np.asarray(t)[None],
+                                    iters, trim)
+        return Rs[0], ts[0], float(rms[0])
+
+    def icp_many(self, ks, cloud: np.ndarray, R: np.ndarray, t: np.ndarray, iters: int = 4,
+                 trim: float = 0.8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`icp` from B starts at once: postures `ks` (B,), poses R (B, 3, 3), t (B, 3);
+        returns (B, 3, 3) rotations, (B, 3) translations and (B,) residuals, each start as if
+        run alone. Each cloud point is matched to the nearest camera-facing model point among
+        its voxel's `GRID_CANDIDATES` (`near`).
+
+        Why: one start on 200 points is mostly numpy's per-call overhead, and a frame runs 10
+        starts, a search 51 and then 3-4: batched, 51 starts took 19 ms against 94 ms one at a
+        time, 10 starts 4.7 against 17 ms (the shared machine, one core)."""
+        ks = np.broadcast_to(np.asarray(ks, int), (len(R),)).copy()
+        R = np.array(R, float).reshape(-1, 3, 3)
+        t = np.array(t, float).reshape(-1, 3)
+        cloud = np.asarray(cloud, float)
+        rms = np.full(len(R), np.inf)
+        live = np.arange(len(R))
+        M = self.points.shape[1]
+        flat_p, flat_n = self.points.reshape(-1, 3), self.normals.reshape(-1, 3)
         for _ in range(iters):
-            Q = (cloud - t) @ R                       # the cloud in the hand frame
-            cam = -(R.T @ t)
-            visible = N @ cam - PN > 0                # facing the camera: n . (cam - p) > 0
-            dist, j = tree.query(Q, k=neighbours)
-            ok = visible[j]
-            first = np.argmax(ok, axis=1)
-            has = ok[rows, first]
-            m = int(has.sum())
-            if m < 10:
-                return R, t, np.inf
-            d, jj = dist[rows, first], j[rows, first]
-            kth = int(trim * (m - 1))
-            keep = has & (d <= np.partition(d[has], kth)[kth])
-            rms = float(np.sqrt(np.mean(d[keep] ** 2)))
-            q, p, n = Q[keep], P[jj[keep]], N[jj[keep]]
-            # the cloud's small motion (w, v) in the hand frame: (q + w x q + v - p) . n = 0
-            qxn = np.c_[q[:, 1] * n[:, 2] - q[:, 2] * n[:, 1], q[:, 2] * n[:, 0]
-                        - q[:, 0] * n[:, 2], q[:, 0] * n[:, 1] - q[:, 1] * n[:, 0]]
-            A = np.c_[qxn, n]
-            b = -np.sum((q - p) * n, axis=1)
-            x = np.linalg.solve(A.T @ A + 1e-9 * np.eye(6), A.T @ b)
-            dR = _rotation(x[:3])
-            t = t - R @ dR.T @ x[3:]
-            R = R @ dR.T
+            if len(live) == 0:
+                break
+            Rl, tl, kl = R[live], t[live], ks[live]
+            Q = (cloud[None] - tl[:, None]) @ Rl                 # the clouds in the hand frame
+            cam = -np.einsum("bji,bj->bi", Rl, tl)
+            visible = np.empty((len(live), M), bool)            # n . (cam - p) > 0
+            for k in np.unique(kl):
+                rows = kl == k
+                visible[rows] = (cam[rows] @ self.normals[k].T) - self.pn[k] > 0
+            # each point's candidates as rows of the flattened (K * M) model arrays
+            j = self.near(kl, Q) + (kl * M)[:, None, None]
+            D = np.take(flat_p, j, axis=0) - Q[:, :, None]
+            facing = np.take(visible, j + ((np.arange(len(live)) - kl) * M)[:, None, None])
+            d2 = np.where(facing, np.einsum("bnci,bnci->bnc", D, D), np.inf)
+            first = np.argmin(d2, axis=2)[..., None]
+            d = np.sqrt(np.take_along_axis(d2, first, 2)[..., 0])
+            jj = np.take_along_axis(j, first, 2)[..., 0]
+            has = np.isfinite(d)
+            m = has.sum(axis=1)
+            alive = m >= 10
+            rms[live[~alive]] = np.inf
+            live, Q, d, jj, has, m = (a[alive] for a in (live, Q, d, jj, has, m))
+            Rl, tl = Rl[alive], tl[alive]
+            if len(live) == 0:
+                break
+            b = np.arange(len(live))
+            kth = (trim * (m - 1)).astype(int)
+            cut = np.sort(d, axis=1)[b, kth]                     # inf (no match) sorts last
+            w = (has & (d <= cut[:, None])).astype(float)
+            rms[live] = np.sqrt(np.sum(w * np.where(has, d, 0.0) ** 2, axis=1) / w.sum(axis=1))
+            p, nn = np.take(flat_p, jj, axis=0), np.take(flat_n, jj, axis=0)
+            # each cloud's small motion (w, v) in the hand frame: (q + w x q + v - p) . n = 0
+            A = np.concatenate([Q[..., [1, 2, 0]] * nn[..., [2, 0, 1]]
+                                - Q[..., [2, 0, 1]] * nn[..., [1, 2, 0]], nn], axis=2)  # q x n
+            rhs = -np.sum((Q - p) * nn, axis=2)
+            Aw = A * w[..., None]
+            x = np.linalg.solve(Aw.transpose(0, 2, 1) @ A + 1e-9 * np.eye(6),
+                                Aw.transpose(0, 2, 1) @ rhs[..., None])[..., 0]
+            dR = _rotations(x[:, :3])
+            t[live] = tl - np.einsum("bij,bkj,bk->bi", Rl, dR, x[:, 3:])
+            R[live] = Rl @ dR.transpose(0, 2, 1)
         return R, t, rms
 
     def violation(self, k: int, R: np.ndarray, t: np.ndarray, window: "DepthWindow",
@@ -256,16 +350,26 @@ class SurfaceModels:
         point, or at the point's depth but not on the hand. Points the window has no depth for
         do not count; points with something nearer in front of them are hidden (the object),
         not seen through, and count as fine. 0 for a pose that explains what was seen."""
-        P, N, PN = self.points[k], self.normals[k], self.pn[k]
-        visible = N @ -(R.T @ t) - PN > 0
-        X = P[visible] @ R.T + t
-        z, hand = window.lookup(X)
-        known = np.isfinite(z)
-        if not known.any():
-            return 0.0
-        d = z[known] - X[known, 2]
-        seen_through = (d > tol) | ((np.abs(d) <= tol) & ~hand[known])
-        return float(np.mean(seen_through))
+        return float(self.violation_many([k], np.asarray(R)[None], np.asarray(t)[None],
+                                         window, tol)[0])
+
+    def violation_many(self, ks, R: np.ndarray, t: np.ndarray, window: "DepthWindow",
+                       tol: float = FREE_SPACE_TOL) -> np.ndarray:
+        """`violation` of B poses at once (postures `ks` (B,), R (B, 3, 3), t (B, 3)): (B,)."""
+        R = np.asarray(R, float).reshape(-1, 3, 3)
+        t = np.asarray(t, float).reshape(-1, 3)
+        ks = np.broadcast_to(np.asarray(ks, int), (len(R),))
+        P, N = self.points[ks], self.normals[ks]
+        visible = np.einsum("bmi,bi->bm", N, -np.einsum("bji,bj->bi", R, t)) - self.pn[ks] > 0
+        X = P @ R.transpose(0, 2, 1) + t[:, None]
+        z, hand = window.lookup(X.reshape(-1, 3))
+        z, hand = z.reshape(visible.shape), hand.reshape(visible.shape)
+        known = visible & np.isfinite(z)
+        with np.errstate(invalid="ignore"):
+            d = z - X[..., 2]
+            seen_through = known & ((d > tol) | ((np.abs(d) <= tol) & ~hand))
+        count = known.sum(axis=1)
+        return np.where(count > 0, seen_through.sum(axis=1) / np.maximum(count, 1), 0.0)
 
 
 @dataclass
@@ -384,14 +488,28 @@ class PalmFitter:
         self._residuals: deque = deque(maxlen=30)       # accepted fits' residuals
         self._since_search = self.search_every
 
-    def _scored(self, fit: tuple, k: int, window: "DepthWindow | None") -> tuple:
-        """(R, t, residual, k, cost, violation) of an ICP result: the cost is the residual
-        plus `free_space` x the share of the model seen through (no window: 0)."""
-        R, t, res = fit
-        if not np.isfinite(res):
-            return R, t, res, k, np.inf, 1.0
-        v = 0.0 if window is None else self.models.violation(k, R, t, window)
-        return R, t, res, k, res + self.free_space * v, v
+    def _fitted(self, ks: list, cloud: np.ndarray, R: np.ndarray, t: np.ndarray, iters: int,
+                window: "DepthWindow | None") -> list[tuple]:
+        """ICP from each start (postures `ks`, poses R (B, 3, 3), t (B, 3)), `_scored`."""
+        return self._scored(ks, *self.models.icp_many(ks, cloud, R, t, iters=iters), window)
+
+    def _scored(self, ks: list, R: np.ndarray, t: np.ndarray, res: np.ndarray,
+                window: "DepthWindow | None") -> list[tuple]:
+        """ICP results (postures `ks`, poses R, t, residuals `res`) as a list of (R, t,
+        residual, k, cost, violation); the cost is the residual plus `free_space` x the share
+        of the model seen through (no window: 0; a failed fit: cost inf)."""
+        viol = np.where(np.isfinite(res), 0.0, 1.0)
+        ok = np.flatnonzero(np.isfinite(res))
+        if window is not None and len(ok):
+            viol[ok] = self.models.violation_many(np.asarray(ks)[ok], R[ok], t[ok], window)
+        cost = np.where(np.isfinite(res), res + self.free_space * viol, np.inf)
+        return [(R[i], t[i], float(res[i]), int(ks[i]), float(cost[i]), float(viol[i]))
+                for i in range(len(ks))]
+
+    @staticmethod
+    def _cheapest(fits: list[tuple]) -> tuple:
+        """The fit of lowest cost (the first of equals)."""
+        return fits[int(np.argmin([f[4] for f in fits]))]
 
     def _search(self, cloud: np.ndarray, pts: np.ndarray, centre: np.ndarray,
                 anchor: np.ndarray, window: "DepthWindow | None") -> tuple | None:
@@ -411,12 +529,16 @@ class PalmFitter:
         self.searches += 1
         self._since_search = 0
         u = anchor / np.linalg.norm(anchor)
-        tried = [self.models.icp(self._k, cloud, R0, anchor + dd * u, iters=self.iters)
-                 for R0 in starts for dd in (-0.015, 0.0, 0.015)]
-        tried.sort(key=lambda f: f[2])
-        best = min((self._scored(f, self._k, window) for f in tried[:8]), key=lambda f: f[4])
-        return min((self._scored(self.models.icp(k, cloud, best[0], best[1], iters=6), k, window)
-                    for k in sorted({*ALWAYS, self._k})), key=lambda f: f[4])
+        depths = (-0.015, 0.0, 0.015)
+        Rs, ts, res = self.models.icp_many(
+            [self._k] * (3 * len(starts)), cloud, np.repeat(np.array(starts), 3, axis=0),
+            np.array([anchor + dd * u for _R0 in starts for dd in depths]), iters=self.iters)
+        top = np.argsort(res, kind="stable")[:8]
+        best = self._cheapest(self._scored([self._k] * len(top), Rs[top], ts[top], res[top],
+                                           window))
+        ks = sorted({*ALWAYS, self._k})
+        return self._cheapest(self._fitted(ks, cloud, np.repeat(best[0][None], len(ks), 0),
+                                           np.repeat(best[1][None], len(ks), 0), 6, window))
 
     def update(self, pts: np.ndarray, centre: np.ndarray, palm_guess: np.ndarray,
                tracking: bool = True, window: "DepthWindow | None" = None) -> PalmFit | None:
@@ -438,11 +560,10 @@ class PalmFitter:
             # from the last pose moved with the segment, and moved onto the tracker's palm
             # (a wrong posture can hold the fit a few cm off along a flat hand)
             t0 = self._t + (centre - self._centre)
-            best = min((self._scored(self.models.icp(k, cloud, self._R, ts, iters=self.iters),
-                                     k, window)
-                        for k in sorted({*ALWAYS, self._k, SIBLING[self._k]})
-                        for ts in (t0, palm_guess)),
-                       key=lambda f: f[4])
+            ks = sorted({*ALWAYS, self._k, SIBLING[self._k]})
+            best = self._cheapest(self._fitted(
+                [k for k in ks for _ in (0, 1)], cloud, np.repeat(self._R[None], 2 * len(ks), 0),
+                np.array([t0, palm_guess] * len(ks)), self.iters, window))
         bad = best is None or not np.isfinite(best[2]) or best[5] > self.max_violation \
             or float(np.linalg.norm(best[1] - palm_guess)) > self.gate \
             or (len(self._residuals) > 5
