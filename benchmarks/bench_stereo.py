@@ -19,9 +19,12 @@ now (skin initialisation, palm offset applied), filtered vs raw, on the held-out
 six more held-out seeds (14-19, `STUDIO_MORE`), with a count per image size of the recordings
 where tracking failed outright (> 3 cm RMSE) and the median per object; `--more-seeds 20-25`
 adds fresh 640x480 recordings of each object for those seeds (nothing was fitted on them).
-`--palm-fit 0.5` runs the shipped-path table again with the hand-model fit averaged in
-(`tracking.handfit`, hint `palm_fit_weight`) and counts the recordings it makes better or worse;
-`--product-only` skips every other section.
+The shipped path at 640x480 averages in the hand-model fit every 2nd frame (`tracking.handfit`,
+hints `palm_fit_weight` 0.5 and `palm_fit_every` 2, which the studio writes for recordings at
+least 480 wide); `--palm-fit W` runs the shipped-path table again with the fit's weight set to
+W at every size (`--palm-fit 0`: without the fit) and counts the recordings where that is
+better or worse; `--product-only` skips every other section. The throughput table times the
+fit every frame, every 2nd (shipped) and every 3rd frame, after building the hand model once.
 """
 
 from __future__ import annotations
@@ -356,28 +359,43 @@ def bgr2hsv_anchor_ms(frames: list) -> float:
     return (time.perf_counter() - t0) / len(frames) * 1000
 
 
+def product_hints(size: tuple[int, int], palm_fit: float | None = None) -> dict:
+    """The hints a studio recording of this size carries (`studio_tracking_hints`), or with the
+    hand-model fit's weight set to `palm_fit` at every size (0: off; the fit every
+    `PALM_FIT_HINTS["palm_fit_every"]` frames, as shipped)."""
+    from demograsp.synth.studio import PALM_FIT_HINTS, studio_tracking_hints
+
+    h = studio_tracking_hints(size)
+    if palm_fit is not None:
+        for k in PALM_FIT_HINTS:
+            h.pop(k, None)
+        if palm_fit > 0:
+            h.update(PALM_FIT_HINTS, palm_fit_weight=float(palm_fit))
+    return h
+
+
 def bench_product(root: Path, quick: bool, extra: list | None = None,
-                  palm_fit: float = 0.0) -> dict:
+                  palm_fit: float | None = None, same_as: dict | None = None) -> dict:
     """The shipped path: `track_recording` with the hints a studio recording carries now
-    (`studio_tracking_hints`: pairing, palm offset, workspace), skin initialisation, filtered
-    vs raw (the raw points get the same palm offset). `extra`: more (object, seed, demos)
-    recordings at 640x480 (`--more-seeds`). `palm_fit` > 0: the same with the hand-model fit
-    averaged in at that weight (hint `palm_fit_weight`, `tracking.handfit`)."""
+    (`product_hints`: pairing, palm offset, workspace; at 640x480 the hand-model fit), skin
+    initialisation, filtered vs raw (the raw points get the same palm offset). `extra`: more
+    (object, seed, demos) recordings at 640x480 (`--more-seeds`). `palm_fit` not None: the
+    same with the hand-model fit's weight set to it at every size (0: off); a recording whose
+    hints that leaves as shipped takes its numbers from `same_as` (the shipped run), if given."""
     from demograsp.recording import Recording
-    from demograsp.synth.studio import studio_tracking_hints
     from demograsp.tracking.stereo import hint_tracker_kwargs
 
-    h = studio_tracking_hints()
-    if palm_fit > 0:
-        h["palm_fit_weight"] = float(palm_fit)
-    out: dict = {"hints": {k: v for k, v in h.items() if k != "workspace_robot"}}
+    h640 = product_hints((640, 480), palm_fit)
+    out: dict = {"hints_640": {k: v for k, v in h640.items() if k != "workspace_robot"}}
     frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     out["anchor_bgr2hsv_ms"] = bgr2hsv_anchor_ms([frame] * 200)
-    fit = f", hand-model fit at weight {palm_fit:g}" if palm_fit > 0 else ""
-    print(f"\n## {'Palm fit' if palm_fit > 0 else 'Shipped'} path: track_recording with the "
-          f"studio's hints (pairing {h.get('correspondence')}, hand point "
-          f"{h.get('hand_point', 'visible')}, palm offset {h.get('palm_offset_left')}{fit}), "
-          "skin initialisation")
+    fit = "" if palm_fit is None else (f", hand-model fit at weight {palm_fit:g} at every size"
+                                       if palm_fit > 0 else ", without the hand-model fit")
+    print(f"\n## {'Shipped' if palm_fit is None else 'Compared'} path: track_recording with the "
+          f"studio's hints (pairing {h640.get('correspondence')}, hand point "
+          f"{h640.get('hand_point', 'visible')}, palm offset {h640.get('palm_offset_left')}, "
+          f"at 640 wide palm fit {h640.get('palm_fit_weight', 0):g} every "
+          f"{h640.get('palm_fit_every', 1)} frames{fit}), skin initialisation")
     print(f"{'recording':<18} {'both%':>6} {'raw rmse':>8} {'raw max':>7} {'filt rmse':>9} "
           f"{'filt max':>8} {'pairs/s':>8} {'3-seed rmse':>11} {'max':>5} {'>5cm':>5}")
     recs = studio_recordings(root, quick)
@@ -385,7 +403,14 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
         recs += studio_recordings(root, quick, STUDIO_MORE)
     if extra:
         recs += studio_recordings(root, quick, extra, sizes=((640, 480),))
-    for name, path, _size in recs:
+    for name, path, size in recs:
+        h = product_hints(size, palm_fit)
+        if same_as is not None and name in same_as and h == product_hints(size):
+            out[name] = same_as[name]
+            fs = out[name]["filtered_seeds"]
+            print(f"{name:<18} (hints as shipped: the shipped run's numbers) "
+                  f"{fs['rmse_cm']:>11.2f} {fs['max_cm']:>5.1f} {fs['over_5cm']:>5.1f}")
+            continue
         rec = Recording.open(path)
         f = rec.truth().frames
         truth = np.c_[f["x"], f["y"], f["z"]]
@@ -461,7 +486,6 @@ def _err(P: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- throughput
 def bench_throughput(root: Path, quick: bool) -> dict:
     from demograsp.recording import Recording
-    from demograsp.synth.studio import studio_tracking_hints
     from demograsp.tracking.stereo import hint_tracker_kwargs
 
     recs = studio_recordings(root, True)
@@ -476,19 +500,28 @@ def bench_throughput(root: Path, quick: bool) -> dict:
     # anchor: BGR->HSV of one 640x480 frame (FIELD-NOTES: 0.43 ms on an unloaded core)
     anchor_ms = bgr2hsv_anchor_ms(L)
     out = {"anchor_bgr2hsv_ms": anchor_ms, "frames": len(L), "cv2_threads": cv2.getNumThreads()}
+    # the hand model's surfaces and nearest-point grids are built once per process: timed
+    # apart, so that the rows below are what a long recording runs at
+    from demograsp.tracking.handfit import CANDIDATES, SurfaceModels
+    t0 = time.perf_counter()
+    models = SurfaceModels.shared()
+    for k in range(len(CANDIDATES)):
+        models.near(k, np.zeros((1, 3)))
+    out["hand_model_build_s"] = time.perf_counter() - t0
     print(f"\n## Throughput, 640x480, frames in memory ({name}), one core "
           f"(cv2 threads = {cv2.getNumThreads()})")
     print(f"{'configuration':<40} {'pairs/s':>8} {'ms/pair':>8} {'x anchor':>9}")
     for label, kw in (("2 trackers + filter (centroid)", dict(correspondence="centroid")),
                       ("2 trackers + filter (matched pairing)", dict(correspondence="match")),
                       ("2 trackers + filter (dense pairing)", dict(correspondence="dense")),
-                      ("  + segment hand point (shipped hints)",
-                       hint_tracker_kwargs(studio_tracking_hints())),
-                      ("  + hand-model fit (palm_fit 0.5)",
-                       {**hint_tracker_kwargs(studio_tracking_hints()), "palm_fit": 0.5}),
-                      ("  + hand-model fit, every 3rd frame",
-                       {**hint_tracker_kwargs(studio_tracking_hints()), "palm_fit": 0.5,
-                        "palm_fit_every": 3}),
+                      ("  + segment hand point (shipped 320)",
+                       hint_tracker_kwargs(product_hints((640, 480), 0.0))),
+                      ("  + hand-model fit, every frame",
+                       {**hint_tracker_kwargs(product_hints((640, 480))), "palm_fit_every": 1}),
+                      ("  + fit every 2nd frame (shipped 640)",
+                       hint_tracker_kwargs(product_hints((640, 480)))),
+                      ("  + fit every 3rd frame",
+                       {**hint_tracker_kwargs(product_hints((640, 480))), "palm_fit_every": 3}),
                       ("  the same, no score-drop rescue", dict(correspondence="dense",
                                                                rescue=False)),
                       ("2 trackers, raw triangulation", dict(filter=False))):
@@ -501,7 +534,9 @@ def bench_throughput(root: Path, quick: bool) -> dict:
         out[label] = {"pairs_per_s": 1000 / ms, "ms": ms, "ratio_to_anchor": ms / anchor_ms}
         print(f"{label:<40} {1000 / ms:>8.1f} {ms:>8.2f} {ms / anchor_ms:>9.1f}")
         del st
-    print(f"anchor: BGR->HSV {anchor_ms:.3f} ms/frame in this run")
+    print(f"anchor: BGR->HSV {anchor_ms:.3f} ms/frame in this run; the hand model (9 "
+          f"postures' surfaces and grids) built once before the rows, in "
+          f"{out['hand_model_build_s']:.1f} s")
     return out
 
 
@@ -515,14 +550,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--more-seeds", metavar="A-B", default=None,
                     help="also run the shipped path on fresh 640x480 recordings of box, bottle "
                          "and book for each seed A..B (e.g. 20-25; rendered once into --studio)")
-    ap.add_argument("--palm-fit", metavar="W", type=float, default=0.0,
-                    help="also run the shipped path with the hand-model fit averaged in at "
-                         "weight W (0-1; hint palm_fit_weight) on the same recordings")
+    ap.add_argument("--palm-fit", metavar="W", type=float, default=None,
+                    help="also run the shipped path with the hand-model fit's weight set to W "
+                         "at every size (0-1, hint palm_fit_weight; 0: without the fit) on "
+                         "the same recordings, and compare")
     ap.add_argument("--product-only", action="store_true",
                     help="only the shipped-path sections (no calibration, STB, mocap, studio "
                          "pairing or throughput sections)")
     args = ap.parse_args(argv)
-    if not 0.0 <= args.palm_fit <= 1.0:
+    if args.palm_fit is not None and not 0.0 <= args.palm_fit <= 1.0:
         raise SystemExit(f"--palm-fit: expected a weight in [0, 1], got {args.palm_fit}")
     extra = more_seeds(args.more_seeds)           # a bad range fails before the long runs
     cv2.setNumThreads(1)
@@ -536,17 +572,18 @@ def main(argv: list[str] | None = None) -> int:
         res["mocap_filter"] = bench_mocap(data, args.quick)
         res["studio"] = bench_studio(root, args.quick)
     res["product"] = bench_product(root, args.quick, extra)
-    if args.palm_fit > 0:
-        res["product_palm_fit"] = bench_product(root, args.quick, extra, args.palm_fit)
+    if args.palm_fit is not None:
+        res["product_palm_fit"] = bench_product(root, args.quick, extra, args.palm_fit,
+                                                same_as=res["product"])
         shipped, fitted = res["product"], res["product_palm_fit"]
         names = [n for n, v in shipped.items() if isinstance(v, dict) and "filtered_seeds" in v]
         d = np.array([fitted[n]["filtered_seeds"]["rmse_cm"] - shipped[n]["filtered_seeds"]
                       ["rmse_cm"] for n in names])
         res["palm_fit_vs_shipped"] = {"better": int(np.sum(d < -0.02)),
                                       "worse": int(np.sum(d > 0.02)), "recordings": len(d)}
-        print(f"palm fit {args.palm_fit:g} against shipped, filtered RMSE per recording: "
-              f"better (by > 0.02 cm) on {np.sum(d < -0.02)}, worse on {np.sum(d > 0.02)} of "
-              f"{len(d)}")
+        print(f"palm fit {args.palm_fit:g} at every size against shipped, filtered RMSE per "
+              f"recording: better (by > 0.02 cm) on {np.sum(d < -0.02)}, worse on "
+              f"{np.sum(d > 0.02)} of {len(d)}")
     if not args.product_only:
         res["throughput"] = bench_throughput(root, args.quick)
     if args.json:

@@ -537,10 +537,31 @@ def test_studio_hints_reach_the_tracker():
     assert tr.hand_point == "segment" and tr.table_z == 0.0
     assert np.allclose(tr.hand_offset, h["palm_offset_hand"])
     assert np.allclose(tr.hand_offset_ref, h["palm_offset_hand_ref_left"])
+    assert tr.palm_fitter is None                    # no size given: no hand-model fit
     with pytest.raises(RecordingError, match="hand_point"):
         tracking_hints({"tracking": {"hand_point": "palm"}})
     with pytest.raises(RecordingError, match="palm_offset_hand"):
         tracking_hints({"tracking": {"palm_offset_hand": [0.0, 1.0]}})
+
+
+def test_studio_hints_ask_for_the_hand_model_fit_only_at_640():
+    """A studio recording at least 480 px wide carries the hand-model fit's hints (weight 0.5,
+    every 2nd frame), and they reach the tracker; a 320x240 one carries none."""
+    from demograsp.synth.studio import (PALM_FIT_HINTS, PALM_FIT_MIN_WIDTH,
+                                        studio_tracking_hints)
+    from demograsp.tracking.stereo import (StereoHandTracker, hint_tracker_kwargs,
+                                           tracking_hints)
+
+    small = studio_tracking_hints((320, 240))
+    assert "palm_fit_weight" not in small and "palm_fit_every" not in small
+    for size in ((640, 480), (PALM_FIT_MIN_WIDTH, 360)):
+        h = tracking_hints({"tracking": studio_tracking_hints(size)})
+        assert {k: h[k] for k in PALM_FIT_HINTS} == PALM_FIT_HINTS
+        tr = StereoHandTracker(StereoCamera.ideal(size, 60.0, 0.10), **hint_tracker_kwargs(h))
+        assert tr.palm_fitter is not None and tr.palm_fit == 0.5 and tr.palm_fit_every == 2
+    # the rest is the same at both sizes
+    big = studio_tracking_hints((640, 480))
+    assert {k: v for k, v in big.items() if k not in PALM_FIT_HINTS} == small
 
 
 def test_carry_pair_offset_feeds_the_pairs_point_to_a_lone_view():

@@ -339,13 +339,24 @@ HAND_OFFSET_LINEAR_WEIGHTS = (
     (-0.366998, -0.387688, 0.1021026),
 )
 HAND_OFFSET_LINEAR_BIAS = (0.0136094, -0.00828607, -0.00582954)
+# The hand-model fit (`tracking.handfit`; hints palm_fit_weight, palm_fit_every) on recordings
+# at least this wide. Chosen on the development seeds 30-35 at 640x480 (18 recordings): 1.59 ->
+# 1.45 cm median, every 2nd frame as well as every frame (1.448 / 1.447 cm), at ~60 against
+# ~45 pairs/s. Held out (benchmarks/bench_stereo.py --product-only --more-seeds 20-25
+# --palm-fit 0, 27 recordings at 640x480, once): 1.28 -> 1.12 cm, 17 better and 6 worse. At
+# 320x240 it did not help (1.56 -> 1.57 cm, every frame), so it is left off there.
+PALM_FIT_MIN_WIDTH = 480
+PALM_FIT_HINTS = {"palm_fit_weight": 0.5, "palm_fit_every": 2}
 
 
-def studio_tracking_hints() -> dict:
-    """What the studio tells the tracker about its scene (recording.json `tracking`)."""
+def studio_tracking_hints(size: tuple[int, int] | None = None) -> dict:
+    """What the studio tells the tracker about its scene (recording.json `tracking`); with the
+    image `size` (w, h) of a recording at least `PALM_FIT_MIN_WIDTH` wide, also the hand-model
+    fit (`PALM_FIT_HINTS`)."""
     from demograsp.scene import hand_workspace
 
-    return {"workspace_robot": [list(r) for r in hand_workspace()],
+    fit = PALM_FIT_HINTS if size is not None and size[0] >= PALM_FIT_MIN_WIDTH else {}
+    return {**fit, "workspace_robot": [list(r) for r in hand_workspace()],
             "palm_offset_left": list(HAND_PALM_OFFSET_LEFT),
             "correspondence": "dense", "match_search": 6, "init_wait_frames": 5,
             "hand_point": "segment", "table_z_robot": scene.TABLE_TOP_Z,
@@ -390,7 +401,7 @@ def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, se
                        "skin_rgb": plan.look.skin_rgb, "sleeve_rgb": plan.look.sleeve_rgb,
                        "noise_sigma": plan.noise_sigma, "hfov_deg": cams.hfov_deg,
                        "generator": "demograsp.synth.studio"},
-            "tracking": studio_tracking_hints()}
+            "tracking": studio_tracking_hints(cams.size)}
     rend = StudioRenderer(plan.poses, cams, plan.look)
     try:
         with RecordingWriter(out, stereo, fps, cams.robot_T_left, video=video, meta=meta) as w:

@@ -362,8 +362,8 @@ HAND_AXES_RATIO = 1.5
 HAND_OFFSET_MAX_DEG = 45.0
 SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as table
 # the hand-model fit (`palm_fit`) runs every this many frames, the shift it found kept between
-# (3: 1.5-2x the pairs per second of 1, but 640 held-out median 1.08 -> 1.10 cm, 22 -> 18 of 36
-# recordings better than without the fit)
+# (the studio asks for 2 at 640x480: `synth.studio.PALM_FIT_HINTS`; 3 was no faster than 2,
+# because the searches grow more frequent as the pose moves further between fits)
 PALM_FIT_EVERY = 1
 
 
@@ -1054,11 +1054,13 @@ class StereoHandTracker:
     0.3 -> 1.0; 320: 1.56 -> 1.57 (1 better, 1 worse). Development seeds 30-35 (17 at 640,
     replayed on their captured clouds): 1.59 -> 1.49, 12 better, none worse. The same fit
     without the depth (the cloud's residual alone chose the pose, as before): 1.17 cm, 11
-    better and 14 worse. Every 3rd frame: 1.10 cm, 18 of 36 better and 8 worse, for 1.5-2x the
-    pairs per second of every frame. A prior drawing the fit to the segment-based palm made
-    the mean worse (1.27 -> 1.42 on 5 development recordings: the errors no longer differ). It
-    costs ~25-30 ms a pair (23 against 57 pairs/s in the run above, median over the 640
-    recordings including decoding), so it stays off.
+    better and 14 worse. A prior drawing the fit to the segment-based palm made the mean worse
+    (1.27 -> 1.42 on 5 development recordings: the errors no longer differ). Since the fit was
+    batched (`handfit.SurfaceModels.icp_many`, `near`) it costs ~9 ms a fitted frame: every
+    2nd frame, which the studio asks for at 640x480 (`synth.studio.PALM_FIT_HINTS`; held out
+    1.28 -> 1.12 cm, 17 better and 6 worse, in one run of benchmarks/bench_stereo.py
+    --palm-fit 0), tracking runs at 59-61 pairs/s against 64-80 without the fit (frames in
+    memory, one core, three runs). Off unless asked: the generic hand model is the studio's.
 
     `reacquire_dense` (dense pairing): views re-acquired together (`_reacquire`) are paired
     densely too (`_dense_pair`, kept when its 3D point is in the workspace) where no tracked
