@@ -138,12 +138,12 @@ def test_many_starts_at_once_fit_as_if_each_ran_alone(hand):
         Ri, ti, ri = models.icp(int(ks[i]), cloud, R0[i], t0[i], iters=5)
         assert np.allclose(Rs[i], Ri, atol=1e-9) and np.allclose(ts[i], ti, atol=1e-9)
         assert ri == res[i] or abs(ri - res[i]) < 1e-12
-        v = models.violation(int(ks[i]), Rs[i], ts[i], _depth_window(hand, k, R, t, rng))
-        assert 0.0 <= v <= 1.0
+    # the free-space test of many poses at once: each as if alone
     win = _depth_window(hand, k, R, t, rng)
     many = models.violation_many(ks, Rs, ts, win)
     assert np.allclose(many, [models.violation(int(ks[i]), Rs[i], ts[i], win)
                               for i in range(9)], atol=1e-12)
+    assert (many >= 0).all() and (many <= 1).all() and many.std() > 0
 
 
 def test_the_nearest_point_grid_holds_the_kd_trees_nearest_point():
