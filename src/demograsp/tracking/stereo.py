@@ -58,8 +58,9 @@ parts of the hand in view change. A fit of the hand model to the segment cloud
 the pose. But it falls into wrong basins for runs of frames, so used alone it is worse than
 this on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). `palm_fit` (hint
 `palm_fit_weight`, `handfit.PalmFitter`) averages a gated, faster fit, whose poses are also
-judged by the depth image, into the segment-based palm instead: held-out 640 median 1.26 ->
-1.08 cm, at a third of the speed, so it is off by default (numbers at `StereoHandTracker`).
+judged by the depth image, into the segment-based palm instead: every 2nd frame, which the
+studio asks for at 640x480, held-out 640 median 1.28 -> 1.12 cm at 59-61 against 64-80 pairs/s
+(off unless asked; numbers at `StereoHandTracker`).
 """
 
 from __future__ import annotations
