@@ -113,3 +113,35 @@ def test_palm_fit_through_the_cli_follows_the_hand(recording, tmp_path, capsys):
     msg = capsys.readouterr().err
     assert "--palm-fit" in msg and "recording.json" in msg
     assert not (tmp_path / "x.csv").exists() and not (tmp_path / "y.csv").exists()
+
+
+def test_a_hinted_fit_gives_way_to_an_explicit_pairing(recording, tmp_path):
+    """A recording whose hints ask for the hand-model fit (the studio's at 640x480) tracked
+    with a pairing that builds no segment cloud: the hinted fit is dropped, not an error; the
+    fit asked for explicitly with that pairing is still refused."""
+    import json
+    import shutil
+
+    from demograsp.synth.studio import PALM_FIT_HINTS
+
+    asks = tmp_path / "asks"
+    shutil.copytree(recording, asks)
+    meta = json.loads((asks / "recording.json").read_text())
+    meta["tracking"].update(PALM_FIT_HINTS)
+    (asks / "recording.json").write_text(json.dumps(meta))
+    hinted = track_recording(asks, progress=False, keep_states=False)
+    plain = track_recording(recording, progress=False, keep_states=False)
+    both = ~hinted.lost_left & ~hinted.lost_right & ~plain.lost_left & ~plain.lost_right
+    assert both.sum() > 10
+    # the hint is taken where it can be: the fit moves the track
+    assert np.nanmedian(np.linalg.norm(hinted.p_robot[both] - plain.p_robot[both],
+                                       axis=1)) > 1e-4
+    frames = 60
+    a = track_recording(asks, progress=False, keep_states=False, max_frames=frames,
+                        correspondence="centroid")
+    b = track_recording(recording, progress=False, keep_states=False, max_frames=frames,
+                        correspondence="centroid")
+    assert np.allclose(a.p_robot, b.p_robot, equal_nan=True)     # the hinted fit dropped
+    with pytest.raises(ValueError, match="palm_fit"):
+        track_recording(asks, progress=False, keep_states=False, max_frames=frames,
+                        correspondence="centroid", palm_fit=0.5)

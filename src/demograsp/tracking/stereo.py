@@ -2251,7 +2251,9 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     the filter coasts on the stuck track's velocity); on the frames both views
     now track (12 fewer) 4.28 -> 1.93 cm, 17 -> 6 frames > 5 cm; the other 26 studio
     recordings have no static restart and are unchanged (filter seed 0).
-    Other keywords go to `StereoHandTracker`. The filter is fed `left_measured` /
+    Other keywords go to `StereoHandTracker`; they win over the recording's hints, and a
+    hand-model fit the hints ask for (`palm_fit_weight`) is dropped when the keywords choose a
+    pairing or hand point without the dense segment cloud. The filter is fed `left_measured` /
     `right_measured` (the pair actually used; the tracked centres lx, ly / rx, ry stay in
     the CSV as they were).
     """
@@ -2274,8 +2276,15 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             raise ValueError(f"palm_offset must be 'auto', a 3-vector or None, not "
                              f"{palm_offset!r}")
         palm_offset = hints.get("palm_offset_left")
+    asked_fit = "palm_fit" in kw
     for key, value in hint_tracker_kwargs(hints).items():
         kw.setdefault(key, value)
+    if not asked_fit and kw.get("palm_fit", 0.0) and not (has_segment_cloud(kw)
+                                                          and is_rectified(rec.camera)):
+        # the recording's hint asks for the hand-model fit, but the caller chose a pairing or
+        # a hand point without the dense segment cloud (or the pair is not rectified): the
+        # hint gives way (asked for explicitly, the fit is refused below or by the tracker)
+        kw["palm_fit"] = 0.0
     if kw.get("palm_fit", 0.0) and not is_rectified(rec.camera):
         raise RecordingError("the hand-model fit (palm_fit) needs the dense segment cloud, "
                              "and dense pairing needs a rectified pair; this calibration is "
