@@ -132,7 +132,7 @@ def capture(path: Path) -> tuple[dict, object]:
     try:
         tr = S.track_recording(path, progress=False, keep_states=False,
                                palm_offset=np.asarray(h["palm_offset_left"], float),
-                               **S.hint_tracker_kwargs(h))
+                               palm_fit=0.0, **S.hint_tracker_kwargs(h))   # the clouds alone
     finally:
         Recording.frames, S.StereoHandTracker._palm_offset = frames, palm_offset
         S.filter_centres = filt

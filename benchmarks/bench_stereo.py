@@ -182,7 +182,9 @@ def bench_mocap(data: Path, quick: bool) -> dict:
 # --------------------------------------------------------------------------- studio
 STUDIO_QUICK = [("box", 1, 1)]
 # how the two views' points are paired: the two tracked centres (paper), the left centre and
-# its NCC match in the right image, and the tracker's palm re-centring (skin.hand_in_blob)
+# its NCC match in the right image, and the tracker's palm re-centring (skin.hand_in_blob);
+# the studio section compares pairings without the hand-model fit (palm_fit=0.0), whatever
+# hints the cached render carries (the studio writes the fit for 640x480 since it is shipped)
 PAIRINGS = [("centroid", {"correspondence": "centroid"}), ("match", {"correspondence": "match"}),
             ("dense", {"correspondence": "dense"})]
 try:
@@ -262,13 +264,13 @@ def bench_studio(root: Path, quick: bool) -> dict:
             np.c_[f["l_mx"], f["l_my"]], np.c_[f["r_mx"], f["r_my"]]))
         dist = np.linalg.norm(np.c_[f["xl"], f["yl"], f["zl"]], axis=1)
         skin = track_recording(path, raw=True, progress=False, keep_states=False,
-                               max_frames=60)
+                               max_frames=60, palm_fit=0.0)
         started = np.flatnonzero(np.isfinite(skin.p_robot[:, 0]))
         skin_err = _err(skin.p_robot, truth[:len(skin)], ~skin.lost_left & ~skin.lost_right)
         for corr, kw in PAIRINGS:
             t0 = time.perf_counter()
             tr = track_recording(path, raw=True, progress=False, init="truth",
-                                 keep_states=False, **kw)
+                                 keep_states=False, palm_fit=0.0, **kw)
             secs = time.perf_counter() - t0
             P, conf, info = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
                                            tr.scores_left, tr.scores_right, tr.lost_left,
@@ -341,7 +343,7 @@ def _calibration_offsets(calib: list) -> dict:
         truth = np.c_[f["x"], f["y"], f["z"]]
         for corr, kw in PAIRINGS:
             tr = track_recording(path, raw=True, progress=False, init="truth",
-                                 keep_states=False, **kw)
+                                 keep_states=False, palm_fit=0.0, **kw)
             P, _c, _i = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
                                        tr.scores_left, tr.scores_right, tr.lost_left,
                                        tr.lost_right, rec.fps, rec.robot_T_left,
