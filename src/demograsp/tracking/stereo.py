@@ -2279,11 +2279,10 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     asked_fit = "palm_fit" in kw
     for key, value in hint_tracker_kwargs(hints).items():
         kw.setdefault(key, value)
-    if not asked_fit and kw.get("palm_fit", 0.0) and not (has_segment_cloud(kw)
-                                                          and is_rectified(rec.camera)):
+    if not asked_fit and kw.get("palm_fit", 0.0) and not has_segment_cloud(kw):
         # the recording's hint asks for the hand-model fit, but the caller chose a pairing or
-        # a hand point without the dense segment cloud (or the pair is not rectified): the
-        # hint gives way (asked for explicitly, the fit is refused below or by the tracker)
+        # a hand point without the dense segment cloud: the hint gives way (asked for
+        # explicitly, the fit is refused by the tracker; a pair that is not rectified, below)
         kw["palm_fit"] = 0.0
     if kw.get("palm_fit", 0.0) and not is_rectified(rec.camera):
         raise RecordingError("the hand-model fit (palm_fit) needs the dense segment cloud, "
