@@ -59,7 +59,7 @@ the pose. But it falls into wrong basins for runs of frames, so used alone it is
 this on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). `palm_fit` (hint
 `palm_fit_weight`, `handfit.PalmFitter`) averages a gated, faster fit, whose poses are also
 judged by the depth image, into the segment-based palm instead: every 2nd frame, which the
-studio asks for at 640x480, held-out 640 median 1.28 -> 1.12 cm at 59-61 against 64-80 pairs/s
+studio asks for at 640x480, held-out 640 median 1.28 -> 1.12 cm at 59-65 against 64-85 pairs/s
 (off unless asked; numbers at `StereoHandTracker`).
 """
 
@@ -1060,8 +1060,8 @@ class StereoHandTracker:
     batched (`handfit.SurfaceModels.icp_many`, `near`) it costs ~9 ms a fitted frame: every
     2nd frame, which the studio asks for at 640x480 (`synth.studio.PALM_FIT_HINTS`; held out
     1.28 -> 1.12 cm, 17 better and 6 worse, in one run of benchmarks/bench_stereo.py
-    --palm-fit 0), tracking runs at 59-61 pairs/s against 64-80 without the fit (frames in
-    memory, one core, three runs). Off unless asked: the generic hand model is the studio's.
+    --palm-fit 0), tracking runs at 59-65 pairs/s against 64-85 without the fit (frames in
+    memory, one core, four runs). Off unless asked: the generic hand model is the studio's.
 
     `reacquire_dense` (dense pairing): views re-acquired together (`_reacquire`) are paired
     densely too (`_dense_pair`, kept when its 3D point is in the workspace) where no tracked
