@@ -254,7 +254,7 @@ class SurfaceModels:
         points within a centimetre of the surface."""
         lo, shape, start, idx = self._grid
         ks = np.asarray(k, int)
-        for kk in np.unique(ks):
+        for kk in ([] if self._filled.all() else np.unique(ks)):
             if not self._filled[kk]:
                 ijk = np.stack(np.meshgrid(*(np.arange(n) for n in shape[kk]), indexing="ij"),
                                -1).reshape(-1, 3)
@@ -268,6 +268,16 @@ class SurfaceModels:
         v = np.clip(np.rint((Q - lo) * (1.0 / GRID_VOXEL)).astype(int), 0, shape - 1)
         return np.take(idx, first + (v[..., 0] * shape[..., 1] + v[..., 1]) * shape[..., 2]
                        + v[..., 2], axis=0)
+
+    def facing(self, ks: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """(B, M): which model points of postures `ks` (B,) at poses R (B, 3, 3), t (B, 3) face
+        the camera at the origin, n . (cam - p) > 0 with cam the camera in the hand frame."""
+        cam = -np.einsum("bji,bj->bi", R, t)
+        out = np.empty((len(R), self.points.shape[1]), bool)
+        for k in np.unique(ks):
+            rows = ks == k
+            out[rows] = (cam[rows] @ self.normals[k].T) - self.pn[k] > 0
+        return out
 
     def icp(self, k: int, cloud: np.ndarray, R: np.ndarray, t: np.ndarray, iters: int = 4,
             trim: float = 0.8) -> tuple[np.ndarray, np.ndarray, float]:
@@ -304,11 +314,7 @@ class SurfaceModels:
                 break
             Rl, tl, kl = R[live], t[live], ks[live]
             Q = (cloud[None] - tl[:, None]) @ Rl                 # the clouds in the hand frame
-            cam = -np.einsum("bji,bj->bi", Rl, tl)
-            visible = np.empty((len(live), M), bool)            # n . (cam - p) > 0
-            for k in np.unique(kl):
-                rows = kl == k
-                visible[rows] = (cam[rows] @ self.normals[k].T) - self.pn[k] > 0
+            visible = self.facing(kl, Rl, tl)
             # each point's candidates as rows of the flattened (K * M) model arrays
             j = self.near(kl, Q) + (kl * M)[:, None, None]
             D = np.take(flat_p, j, axis=0) - Q[:, :, None]
@@ -359,9 +365,8 @@ class SurfaceModels:
         R = np.asarray(R, float).reshape(-1, 3, 3)
         t = np.asarray(t, float).reshape(-1, 3)
         ks = np.broadcast_to(np.asarray(ks, int), (len(R),))
-        P, N = self.points[ks], self.normals[ks]
-        visible = np.einsum("bmi,bi->bm", N, -np.einsum("bji,bj->bi", R, t)) - self.pn[ks] > 0
-        X = P @ R.transpose(0, 2, 1) + t[:, None]
+        visible = self.facing(ks, R, t)
+        X = self.points[ks] @ R.transpose(0, 2, 1) + t[:, None]
         z, hand = window.lookup(X.reshape(-1, 3))
         z, hand = z.reshape(visible.shape), hand.reshape(visible.shape)
         known = visible & np.isfinite(z)

@@ -1608,12 +1608,16 @@ class StereoHandTracker:
         centre is kept as the next frame's start (`prior` None: start afresh)."""
         assert self.left_tracker is not None
         vis_prior = self._vis_last if prior is not None else None
+        # the hand-model fit runs this frame (every `palm_fit_every` frames, and at a start):
+        # only then is the depth window around the hand needed
+        fit_due = self.palm_fitter is not None and (
+            prior is None or self._fit_age + 1 >= self.palm_fit_every)
         pts, p, cov, self._vis_last, *window = segment_hand_point(
             gray[0], gray[1], left, st_l, self.left_tracker, self.camera, guess, vis_prior,
             search=search, visible_radius=self.dense_radius, gain=gain, return_cov=True,
             floor=None if self.table_z is None else (self.robot_T_left[2, :3],
                                                      self.robot_T_left[2, 3] - self.table_z),
-            return_window=self.palm_fitter is not None)
+            return_window=fit_due)
         self._seg_last = p                   # the next frame's depth guess: without the offset
         if self.hand_offset is not None and np.all(np.isfinite(p)):
             off = self._palm_offset(p, cov, prior is not None, pts)
@@ -1625,7 +1629,7 @@ class StereoHandTracker:
             # palm and this one averaged; between fits the last fit's shift is kept (what the
             # segment-based palm misses changes slowly, with the pose)
             self._fit_age += 1
-            if prior is None or self._fit_age >= self.palm_fit_every:
+            if fit_due:
                 fit = self.palm_fitter.update(pts, self._seg_last, p,
                                               tracking=prior is not None, window=window[0])
                 self._fit_age = 0
