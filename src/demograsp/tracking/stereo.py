@@ -324,14 +324,19 @@ def hand_centroid_3d(points: np.ndarray, weights: np.ndarray, prior: np.ndarray 
     nan = (np.full(3, np.nan), np.full((3, 3), np.nan)) if return_cov else np.full(3, np.nan)
     if len(X) < min_points or wt.sum() <= 0:
         return nan
-    starts = [np.median(X[wt > 0], axis=0)]
-    if prior is not None and np.all(np.isfinite(prior)):
-        starts.insert(0, np.asarray(prior, float).reshape(3))
+    has_prior = prior is not None and np.all(np.isfinite(prior))
     r2 = radius * radius
-    for p in starts:
+
+    def inside(p: np.ndarray) -> np.ndarray:
+        D = X - p
+        return wt * (np.einsum("ij,ij->i", D, D) < r2)
+
+    # the prior first; the weighted points' median (a partition of all points) only if it fails
+    for start in (0, 1) if has_prior else (1,):
+        p = np.asarray(prior, float).reshape(3) if start == 0 else np.median(X[wt > 0], axis=0)
         found = False
         for _ in range(int(iterations)):
-            k = wt * (np.sum((X - p) ** 2, axis=1) < r2)
+            k = inside(p)
             s = k.sum()
             if s <= 0:
                 break
@@ -344,7 +349,7 @@ def hand_centroid_3d(points: np.ndarray, weights: np.ndarray, prior: np.ndarray 
         if found:           # a start with no hand points near it (a stale prior) is skipped
             if not return_cov:
                 return p
-            k = wt * (np.sum((X - p) ** 2, axis=1) < r2)
+            k = inside(p)
             D = X - p
             return p, (D * k[:, None]).T @ D / max(float(k.sum()), 1e-12)
     return nan
