@@ -2,7 +2,8 @@
 filter), the real STB pair, the filter on real motion capture, and throughput.
 
     python benchmarks/bench_stereo.py [--quick] [--json OUT] [--studio DIR] [--data DIR]
-                                      [--more-seeds A-B] [--palm-fit W] [--product-only]
+                                      [--more-seeds A-B] [--palm-fit W] [--segment-connect V]
+                                      [--product-only]
 
 Tables on stdout. Studio recordings are rendered once into --studio (cached). Trackers are
 initialised from skin detection (the product path; reported as found / not) and, to measure the
@@ -23,7 +24,9 @@ The shipped path at 640x480 averages in the hand-model fit every 2nd frame (`tra
 hints `palm_fit_weight` 0.5 and `palm_fit_every` 2, which the studio writes for recordings at
 least 480 wide); `--palm-fit W` runs the shipped-path table again with the fit's weight set to
 W at every size (`--palm-fit 0`: without the fit) and counts the recordings where that is
-better or worse; `--product-only` skips every other section. The throughput table times the
+better or worse; `--segment-connect V` does the same with the segment's 3D connectivity voxel
+set to V m (`--segment-connect 0`: without that step, `tracking.stereo.largest_component`);
+`--product-only` skips every other section. The throughput table times the
 fit every frame, every 2nd (shipped) and every 3rd frame, after building the hand model once.
 """
 
@@ -377,13 +380,16 @@ def product_hints(size: tuple[int, int], palm_fit: float | None = None) -> dict:
 
 
 def bench_product(root: Path, quick: bool, extra: list | None = None,
-                  palm_fit: float | None = None, same_as: dict | None = None) -> dict:
+                  palm_fit: float | None = None, same_as: dict | None = None,
+                  segment_connect: float | None = None) -> dict:
     """The shipped path: `track_recording` with the hints a studio recording carries now
     (`product_hints`: pairing, palm offset, workspace; at 640x480 the hand-model fit), skin
     initialisation, filtered vs raw (the raw points get the same palm offset). `extra`: more
     (object, seed, demos) recordings at 640x480 (`--more-seeds`). `palm_fit` not None: the
     same with the hand-model fit's weight set to it at every size (0: off); a recording whose
-    hints that leaves as shipped takes its numbers from `same_as` (the shipped run), if given."""
+    hints that leaves as shipped takes its numbers from `same_as` (the shipped run), if given.
+    `segment_connect` not None: the same with the segment's connectivity voxel (m) set to it
+    (`StereoHandTracker(segment_connect=...)`; 0: the whole window's hand points)."""
     from demograsp.recording import Recording
     from demograsp.tracking.stereo import hint_tracker_kwargs
 
@@ -393,7 +399,12 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
     out["anchor_bgr2hsv_ms"] = bgr2hsv_anchor_ms([frame] * 200)
     fit = "" if palm_fit is None else (f", hand-model fit at weight {palm_fit:g} at every size"
                                        if palm_fit > 0 else ", without the hand-model fit")
-    print(f"\n## {'Shipped' if palm_fit is None else 'Compared'} path: track_recording with the "
+    track_kw = {} if segment_connect is None else {"segment_connect": float(segment_connect)}
+    if segment_connect is not None:
+        fit += (f", segment connectivity voxel {100 * segment_connect:g} cm"
+                if segment_connect > 0 else ", without the segment's connectivity step")
+    compared = palm_fit is not None or segment_connect is not None
+    print(f"\n## {'Compared' if compared else 'Shipped'} path: track_recording with the "
           f"studio's hints (pairing {h640.get('correspondence')}, hand point "
           f"{h640.get('hand_point', 'visible')}, palm offset {h640.get('palm_offset_left')}, "
           f"at 640 wide palm fit {h640.get('palm_fit_weight', 0):g} every "
@@ -407,7 +418,8 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
         recs += studio_recordings(root, quick, extra, sizes=((640, 480),))
     for name, path, size in recs:
         h = product_hints(size, palm_fit)
-        if same_as is not None and name in same_as and h == product_hints(size):
+        if same_as is not None and name in same_as and h == product_hints(size) \
+                and not track_kw:
             out[name] = same_as[name]
             fs = out[name]["filtered_seeds"]
             print(f"{name:<18} (hints as shipped: the shipped run's numbers) "
@@ -416,7 +428,7 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
         rec = Recording.open(path)
         f = rec.truth().frames
         truth = np.c_[f["x"], f["y"], f["z"]]
-        kw = hint_tracker_kwargs(h)
+        kw = {**hint_tracker_kwargs(h), **track_kw}
         t0 = time.perf_counter()
         tr = track_recording(path, progress=False, keep_states=False,
                              palm_offset=np.asarray(h["palm_offset_left"], float), **kw)
@@ -473,6 +485,18 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
               f"pair = {1000 / np.median(pps) / out['anchor_bgr2hsv_ms']:.0f}x the anchor "
               f"(BGR->HSV of a 640x480 frame, {out['anchor_bgr2hsv_ms']:.3f} ms in this run)")
     return out
+
+
+def compare_runs(shipped: dict, other: dict, label: str) -> dict:
+    """Per recording, where `other`'s 3-seed filtered RMSE is lower / higher than the shipped
+    run's by more than 0.02 cm; printed."""
+    names = [n for n, v in shipped.items() if isinstance(v, dict) and "filtered_seeds" in v]
+    d = np.array([other[n]["filtered_seeds"]["rmse_cm"] - shipped[n]["filtered_seeds"]
+                  ["rmse_cm"] for n in names])
+    print(f"{label} against shipped, filtered RMSE per recording: better (by > 0.02 cm) on "
+          f"{np.sum(d < -0.02)}, worse on {np.sum(d > 0.02)} of {len(d)}")
+    return {"better": int(np.sum(d < -0.02)), "worse": int(np.sum(d > 0.02)),
+            "recordings": len(d)}
 
 
 def _err(P: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict:
@@ -556,12 +580,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="also run the shipped path with the hand-model fit's weight set to W "
                          "at every size (0-1, hint palm_fit_weight; 0: without the fit) on "
                          "the same recordings, and compare")
+    ap.add_argument("--segment-connect", metavar="V", type=float, default=None,
+                    help="also run the shipped path with the segment's 3D connectivity voxel "
+                         "set to V metres (0: without the connectivity step) on the same "
+                         "recordings, and compare")
     ap.add_argument("--product-only", action="store_true",
                     help="only the shipped-path sections (no calibration, STB, mocap, studio "
                          "pairing or throughput sections)")
     args = ap.parse_args(argv)
     if args.palm_fit is not None and not 0.0 <= args.palm_fit <= 1.0:
         raise SystemExit(f"--palm-fit: expected a weight in [0, 1], got {args.palm_fit}")
+    if args.segment_connect is not None and not args.segment_connect >= 0.0:
+        raise SystemExit(f"--segment-connect: expected a voxel size >= 0, got "
+                         f"{args.segment_connect}")
     extra = more_seeds(args.more_seeds)           # a bad range fails before the long runs
     cv2.setNumThreads(1)
     data = data_dir(args)
@@ -577,15 +608,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.palm_fit is not None:
         res["product_palm_fit"] = bench_product(root, args.quick, extra, args.palm_fit,
                                                 same_as=res["product"])
-        shipped, fitted = res["product"], res["product_palm_fit"]
-        names = [n for n, v in shipped.items() if isinstance(v, dict) and "filtered_seeds" in v]
-        d = np.array([fitted[n]["filtered_seeds"]["rmse_cm"] - shipped[n]["filtered_seeds"]
-                      ["rmse_cm"] for n in names])
-        res["palm_fit_vs_shipped"] = {"better": int(np.sum(d < -0.02)),
-                                      "worse": int(np.sum(d > 0.02)), "recordings": len(d)}
-        print(f"palm fit {args.palm_fit:g} at every size against shipped, filtered RMSE per "
-              f"recording: better (by > 0.02 cm) on {np.sum(d < -0.02)}, worse on "
-              f"{np.sum(d > 0.02)} of {len(d)}")
+        res["palm_fit_vs_shipped"] = compare_runs(
+            res["product"], res["product_palm_fit"],
+            f"palm fit {args.palm_fit:g} at every size")
+    if args.segment_connect is not None:
+        res["product_segment_connect"] = bench_product(root, args.quick, extra,
+                                                       segment_connect=args.segment_connect)
+        res["segment_connect_vs_shipped"] = compare_runs(
+            res["product"], res["product_segment_connect"],
+            f"segment connectivity voxel {args.segment_connect:g} m")
     if not args.product_only:
         res["throughput"] = bench_throughput(root, args.quick)
     if args.json:

@@ -438,6 +438,43 @@ def test_hand_centroid_3d_ignores_far_clutter():
     assert np.isnan(hand_centroid_3d(X[:5], w[:5])).all()
 
 
+def test_largest_component_keeps_the_hand_and_drops_what_is_not_joined_to_it():
+    """A hand-sized surface sampled every 4 mm and a smaller hand-coloured blob in a random
+    direction, more than two voxel diagonals (2 sqrt(3) voxels: the farthest two points of
+    touching cubes can be) from it: the blob is dropped, the whole surface kept; joined by a
+    bridge of points closer than a voxel they are one part; a single part is kept whole."""
+    from demograsp.tracking.stereo import largest_component
+    rng = np.random.default_rng()
+    c = rng.uniform([-0.2, -0.1, 0.8], [0.2, 0.1, 1.2])
+    u, v = np.meshgrid(np.arange(-0.08, 0.08, 0.004), np.arange(-0.05, 0.05, 0.004))
+    hand = c + np.c_[u.ravel(), v.ravel(), 0.01 * np.sin(20 * u.ravel())] \
+        + rng.uniform(-0.001, 0.001, (u.size, 3))
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    ball = rng.normal(size=(300, 3))
+    ball *= 0.02 * rng.uniform(0, 1, (300, 1)) ** (1 / 3) / np.linalg.norm(ball, axis=1,
+                                                                        keepdims=True)
+    far = c + d * rng.uniform(0.2, 0.3) + ball
+    P = np.r_[hand, far]
+    gap = np.min(np.linalg.norm(far[:, None] - hand[None], axis=2))
+    assert gap > 2 * np.sqrt(3) * 0.02                 # the set-up itself
+    keep = largest_component(P, 0.02)
+    assert keep[:len(hand)].all() and not keep[len(hand):].any()
+    a = far[np.argmin(np.linalg.norm(far - c, axis=1))]
+    b = hand[np.argmin(np.linalg.norm(hand - a, axis=1))]
+    bridge = b + np.linspace(0, 1, 80)[:, None] * (a - b)           # < 1 voxel apart
+    assert largest_component(np.r_[P, bridge], 0.02).all()
+    assert largest_component(hand, 0.02).all()
+    assert largest_component(hand[:1], 0.02).all()
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    assert StereoHandTracker(cam, correspondence="dense", hand_point="segment",
+                             segment_connect=0.0).segment_connect == 0.0
+    for bad in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="segment_connect"):
+            StereoHandTracker(cam, correspondence="dense", hand_point="segment",
+                              segment_connect=bad)
+
+
 def test_dense_pairing_tracks_the_ball(scene):
     """correspondence='dense': both views' measurements are projections of one 3D point, so
     the raw track is the ball's visible-surface centre: after its constant offset (toward the

@@ -310,6 +310,43 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     return X, w[sel].astype(np.float64)
 
 
+def _ndimage():
+    """scipy.ndimage, imported once (through scipy's lazy loader an import costs ~2 ms)."""
+    global _NDIMAGE
+    if _NDIMAGE is None:
+        from scipy import ndimage
+
+        _NDIMAGE = ndimage
+    return _NDIMAGE
+
+
+_NDIMAGE = None
+
+
+def largest_component(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Which of `points` (N, 3) belong to their largest 3D-connected part (bool (N,)): the
+    points binned in cubes of `voxel`, cubes touching at a face, edge or corner connected
+    (scipy.ndimage.label), the part with the most points kept.
+
+    Why: the segment window also holds hand-coloured things away from the hand (on studio
+    seeds 34 and 35: points 13-35 cm in front of the fingers at rest, the released bottle
+    15-19 cm in front of the retreating hand, which held the segment centre 6-7 cm back);
+    they are not joined to the hand by points less than a voxel apart."""
+    ndimage = _ndimage()
+    P = np.asarray(points, float)
+    keep = np.ones(len(P), bool)
+    if len(P) < 2:
+        return keep
+    ijk = np.floor((P - P.min(axis=0)) / float(voxel)).astype(np.intp)
+    grid = np.zeros(tuple(ijk.max(axis=0) + 1), bool)
+    grid[tuple(ijk.T)] = True
+    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    if n <= 1:
+        return keep
+    lab = labels[tuple(ijk.T)]
+    return lab == np.argmax(np.bincount(lab, minlength=n + 1)[1:]) + 1
+
+
 def hand_centroid_3d(points: np.ndarray, weights: np.ndarray, prior: np.ndarray | None = None,
                      radius: float = 0.12, iterations: int = 5, min_points: int = 20,
                      return_cov: bool = False):
@@ -367,6 +404,15 @@ HAND_AXES_RATIO = 1.5
 # farther than this (degrees) from `hand_offset_ref` the per-frame offset is not believed
 HAND_OFFSET_MAX_DEG = 45.0
 SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as table
+# m: voxel of the segment's 3D connectivity (`largest_component`; 0: every hand point of the
+# window). Chosen on the development seeds 30-35 (benchmarks/bench_stereo.py --segment-connect,
+# 3-seed filtered RMSE, median of 18): at 640x480 with the fit every 2nd frame 1.44 cm without,
+# 1.34 / 1.19 cm at 2 / 1.5 cm voxels (1.5: better on 16, none worse by more than 0.013 cm,
+# bottle35's 2.3 frames > 5 cm gone); 1.25 and 1 cm split hands (bottle32 1.7 and bottle34
+# 1.3 frames > 5 cm), 3 cm joins the clutter again. At 320x240 (no fit) 1.68 -> 1.50 cm, book32
+# 2.25 -> 1.14 and bottle34 4.15 -> 1.66 cm (17 and 19 frames > 5 cm -> 0), box33 1.96 ->
+# 2.12 (the darkest skin's sparse segment).
+SEGMENT_CONNECT = 0.015
 # the hand-model fit (`palm_fit`) runs every this many frames, the shift it found kept between
 # (the studio asks for 2 at 640x480: `synth.studio.PALM_FIT_HINTS`; 3 was no faster than 2,
 # because the searches grow more frequent as the pose moves further between fits)
@@ -528,14 +574,16 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
                        floor: tuple[np.ndarray, float] | None = None,
                        above: float = SEGMENT_ABOVE_TABLE,
                        offset_frame: np.ndarray | None = None, return_cov: bool = False,
-                       return_window: bool = False):
+                       return_window: bool = False, connect: float | None = None):
     """The 3D centre (left camera frame, m) of the whole visible hand segment, and the
     visible-hand centre it starts from: the dense points (`dense_hand_points`) of a window
     `sigmas` tracker-sigmas wide; the visible-hand centre is `hand_centroid_3d` over the
     points of the tracker's 2.5-sigma ellipse with their step-2 weights (times `gain`) in a
     ball of `visible_radius` from `prior` (the last frame's visible centre); the segment
     centre a mean shift from there, in a ball of `radius`, over the points whose pooled hand
-    posterior (`hand_posterior_image`) is at least `posterior`, each counted once.
+    posterior (`hand_posterior_image`) is at least `posterior`, each counted once, and that
+    belong to the largest 3D-connected part of them (`largest_component` with voxels of
+    `connect` m, default `SEGMENT_CONNECT`; 0: all of them).
     `offset_frame` (3,): a hand-model offset in the segment's principal frame
     (`principal_frame` of its points in the ball) added to the centre: the palm centre moves
     with the hand's orientation, a constant camera-frame offset does not.
@@ -552,7 +600,10 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
     the hand (toward the fingers on one recording, the wrist on another), so its offset to
     the palm centre differed by 2-3 cm between studio recordings; the whole segment's centre
     keeps a steadier offset (benchmarks/bench_stereo.py). Started from the visible centre
-    each frame, not from its own last value, so it cannot creep along the arm."""
+    each frame, not from its own last value, so it cannot creep along the arm. The largest
+    connected part only: hand-coloured clutter in the window (a released bottle, things in
+    front of the fingers) pulled the centre by several cm inside the ball, and the hand-model
+    fit's cloud (all qualifying points) by more (`SEGMENT_CONNECT`)."""
     from demograsp.tracking.emshift import ellipse_box
 
     nan3, nan33 = np.full(3, np.nan), np.full((3, 3), np.nan)
@@ -595,6 +646,9 @@ def segment_hand_point(left_gray: np.ndarray, right_gray: np.ndarray, left_bgr: 
     if floor is not None:
         keep &= pts @ np.asarray(floor[0], float) + float(floor[1]) >= above
     seg = pts[keep]
+    connect = SEGMENT_CONNECT if connect is None else float(connect)
+    if connect > 0 and len(seg):
+        seg = seg[largest_component(seg, connect)]
     p, cov = hand_centroid_3d(seg, np.ones(len(seg)), p_vis, radius=radius, return_cov=True)
     if not np.all(np.isfinite(p)):
         return out(pts[wv > 0], p_vis, cov_vis, p_vis) if return_cov else p_vis
@@ -1104,7 +1158,8 @@ class StereoHandTracker:
                  depth_model_table: float = 0.0, pair_disparity_tol: float = 12.0,
                  regrow_area: float = 0.008, regrow_every: int = 5,
                  regrow_near: float = 0.15, palm_fit: float = 0.0,
-                 palm_fit_every: int = PALM_FIT_EVERY, reacquire_dense: bool = True) -> None:
+                 palm_fit_every: int = PALM_FIT_EVERY, reacquire_dense: bool = True,
+                 segment_connect: float = SEGMENT_CONNECT) -> None:
         if correspondence not in ("match", "centroid", "dense"):
             raise ValueError(f"correspondence must be 'match', 'centroid' or 'dense', not "
                              f"{correspondence!r}")
@@ -1134,6 +1189,10 @@ class StereoHandTracker:
         if not 0.0 <= float(palm_fit) <= 1.0:
             raise ValueError(f"palm_fit must be a weight in [0, 1], not {palm_fit!r}")
         self.reacquire_dense = bool(reacquire_dense)
+        if not float(segment_connect) >= 0.0:
+            raise ValueError(f"segment_connect must be a voxel size >= 0 (m), not "
+                             f"{segment_connect!r}")
+        self.segment_connect = float(segment_connect)
         self._dense_age = np.inf
         self.palm_fit = float(palm_fit)
         if int(palm_fit_every) != palm_fit_every or palm_fit_every < 1:
@@ -1622,7 +1681,7 @@ class StereoHandTracker:
             search=search, visible_radius=self.dense_radius, gain=gain, return_cov=True,
             floor=None if self.table_z is None else (self.robot_T_left[2, :3],
                                                      self.robot_T_left[2, 3] - self.table_z),
-            return_window=fit_due)
+            return_window=fit_due, connect=self.segment_connect)
         self._seg_last = p                   # the next frame's depth guess: without the offset
         if self.hand_offset is not None and np.all(np.isfinite(p)):
             off = self._palm_offset(p, cov, prior is not None, pts)
