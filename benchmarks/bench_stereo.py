@@ -20,14 +20,14 @@ now (skin initialisation, palm offset applied), filtered vs raw, on the held-out
 six more held-out seeds (14-19, `STUDIO_MORE`), with a count per image size of the recordings
 where tracking failed outright (> 3 cm RMSE) and the median per object; `--more-seeds 20-25`
 adds fresh 640x480 recordings of each object for those seeds (nothing was fitted on them).
-The shipped path at 640x480 averages in the hand-model fit every 2nd frame (`tracking.handfit`,
-hints `palm_fit_weight` 0.5 and `palm_fit_every` 2, which the studio writes for recordings at
+The shipped path at 640x480 averages in the hand-model fit every 3rd frame (`tracking.handfit`,
+hints `palm_fit_weight` 0.5 and `palm_fit_every` 3, which the studio writes for recordings at
 least 480 wide); `--palm-fit W` runs the shipped-path table again with the fit's weight set to
 W at every size (`--palm-fit 0`: without the fit) and counts the recordings where that is
 better or worse; `--segment-connect V` does the same with the segment's 3D connectivity voxel
 set to V m (`--segment-connect 0`: without that step, `tracking.stereo.largest_component`);
 `--product-only` skips every other section. The throughput table times the
-fit every frame, every 2nd (shipped) and every 3rd frame, after building the hand model once.
+fit every frame, every 2nd and every 3rd frame (shipped), after building the hand model once.
 """
 
 from __future__ import annotations
@@ -544,10 +544,10 @@ def bench_throughput(root: Path, quick: bool) -> dict:
                        hint_tracker_kwargs(product_hints((640, 480), 0.0))),
                       ("  + hand-model fit, every frame",
                        {**hint_tracker_kwargs(product_hints((640, 480))), "palm_fit_every": 1}),
-                      ("  + fit every 2nd frame (shipped 640)",
+                      ("  + fit every 2nd frame",
+                       {**hint_tracker_kwargs(product_hints((640, 480))), "palm_fit_every": 2}),
+                      ("  + fit every 3rd frame (shipped 640)",
                        hint_tracker_kwargs(product_hints((640, 480)))),
-                      ("  + fit every 3rd frame",
-                       {**hint_tracker_kwargs(product_hints((640, 480))), "palm_fit_every": 3}),
                       ("  the same, no score-drop rescue", dict(correspondence="dense",
                                                                rescue=False)),
                       ("2 trackers, raw triangulation", dict(filter=False))):

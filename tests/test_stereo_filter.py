@@ -546,7 +546,7 @@ def test_studio_hints_reach_the_tracker():
 
 def test_studio_hints_ask_for_the_hand_model_fit_only_at_640():
     """A studio recording at least 480 px wide carries the hand-model fit's hints (weight 0.5,
-    every 2nd frame), and they reach the tracker; a 320x240 one carries none."""
+    every 3rd frame), and they reach the tracker; a 320x240 one carries none."""
     from demograsp.synth.studio import (PALM_FIT_HINTS, PALM_FIT_MIN_WIDTH,
                                         studio_tracking_hints)
     from demograsp.tracking.stereo import (StereoHandTracker, hint_tracker_kwargs,
@@ -558,7 +558,7 @@ def test_studio_hints_ask_for_the_hand_model_fit_only_at_640():
         h = tracking_hints({"tracking": studio_tracking_hints(size)})
         assert {k: h[k] for k in PALM_FIT_HINTS} == PALM_FIT_HINTS
         tr = StereoHandTracker(StereoCamera.ideal(size, 60.0, 0.10), **hint_tracker_kwargs(h))
-        assert tr.palm_fitter is not None and tr.palm_fit == 0.5 and tr.palm_fit_every == 2
+        assert tr.palm_fitter is not None and tr.palm_fit == 0.5 and tr.palm_fit_every == 3
     # the rest is the same at both sizes
     big = studio_tracking_hints((640, 480))
     assert {k: v for k, v in big.items() if k not in PALM_FIT_HINTS} == small

@@ -344,9 +344,12 @@ HAND_OFFSET_LINEAR_BIAS = (0.0136094, -0.00828607, -0.00582954)
 # 1.45 cm median, every 2nd frame as well as every frame (1.448 / 1.447 cm), at ~60 against
 # ~45 pairs/s. Held out (benchmarks/bench_stereo.py --product-only --more-seeds 20-25
 # --palm-fit 0, 27 recordings at 640x480, once): 1.28 -> 1.12 cm, 17 better and 6 worse. At
-# 320x240 it did not help (1.56 -> 1.57 cm, every frame), so it is left off there.
+# 320x240 it did not help (1.56 -> 1.57 cm, every frame), so it is left off there. Every 3rd
+# frame since the segment's connectivity step (`tracking.stereo.largest_component`) made the
+# fit search more often: every 2nd frame ran at 52-58 pairs/s, every 3rd at 62-64; held out
+# (27 at 640x480) both 1.03 cm median, every 3rd 5 better and 9 worse than every 2nd.
 PALM_FIT_MIN_WIDTH = 480
-PALM_FIT_HINTS = {"palm_fit_weight": 0.5, "palm_fit_every": 2}
+PALM_FIT_HINTS = {"palm_fit_weight": 0.5, "palm_fit_every": 3}
 
 
 def studio_tracking_hints(size: tuple[int, int] | None = None) -> dict:

@@ -34,7 +34,8 @@ segment centre wanders with the visible part), so their mean is closer than eith
 ways in one run, every frame, the KD-tree version): median 1.26 -> 1.08 cm, 21 better and 3
 worse; at 320x240 no change (1.56 -> 1.57 cm, 1 better, 1 worse; not looked into). On the 18
 recordings of the development seeds 30-35 at 640: 1.59 -> 1.45 cm, every frame or every 2nd
-frame alike. The studio asks for it (weight 0.5, every 2nd frame) on recordings at least 480
+frame alike. The studio asks for it (weight 0.5, every 3rd frame since the segment's
+connectivity step, `stereo.largest_component`; every 2nd before) on recordings at least 480
 px wide (`synth.studio.PALM_FIT_HINTS`; held out, this version: 1.28 -> 1.12 cm, 17 better
 and 6 worse); the tracker leaves it off unless asked (details at `StereoHandTracker`).
 

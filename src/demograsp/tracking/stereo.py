@@ -58,9 +58,10 @@ parts of the hand in view change. A fit of the hand model to the segment cloud
 the pose. But it falls into wrong basins for runs of frames, so used alone it is worse than
 this on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). `palm_fit` (hint
 `palm_fit_weight`, `handfit.PalmFitter`) averages a gated, faster fit, whose poses are also
-judged by the depth image, into the segment-based palm instead: every 2nd frame, which the
-studio asks for at 640x480, held-out 640 median 1.28 -> 1.12 cm at 59-65 against 64-85 pairs/s
-(off unless asked; numbers at `StereoHandTracker`).
+judged by the depth image, into the segment-based palm instead: every 3rd frame, which the
+studio asks for at 640x480 (off unless asked; numbers at `StereoHandTracker`). With the segment
+kept to its largest connected part (`largest_component`) the held-out 640 median is 1.03 cm
+(1.12 without that step) at 62-64 pairs/s.
 """
 
 from __future__ import annotations
@@ -411,11 +412,13 @@ SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as tabl
 # bottle35's 2.3 frames > 5 cm gone); 1.25 and 1 cm split hands (bottle32 1.7 and bottle34
 # 1.3 frames > 5 cm), 3 cm joins the clutter again. At 320x240 (no fit) 1.68 -> 1.50 cm, book32
 # 2.25 -> 1.14 and bottle34 4.15 -> 1.66 cm (17 and 19 frames > 5 cm -> 0), box33 1.96 ->
-# 2.12 (the darkest skin's sparse segment).
+# 2.12 (the darkest skin's sparse segment). Held out (--more-seeds 20-25 --segment-connect 0,
+# one run): 640 1.12 -> 1.03 cm (bottle 1.73 -> 1.36), 320 1.54 -> 1.38, 27 of 36 better, 4
+# worse (bottle20 640 1.12 -> 1.26); frames > 5 cm at 640: 11.3 -> 1.0 (bottle20). The bundled
+# bottle demo got worse (1.41 -> 1.57 cm over its tracked frames; the grasps and retreats).
 SEGMENT_CONNECT = 0.015
 # the hand-model fit (`palm_fit`) runs every this many frames, the shift it found kept between
-# (the studio asks for 2 at 640x480: `synth.studio.PALM_FIT_HINTS`; 3 was no faster than 2,
-# because the searches grow more frequent as the pose moves further between fits)
+# (the studio asks for 3 at 640x480: `synth.studio.PALM_FIT_HINTS`)
 PALM_FIT_EVERY = 1
 
 
@@ -1116,11 +1119,15 @@ class StereoHandTracker:
     without the depth (the cloud's residual alone chose the pose, as before): 1.17 cm, 11
     better and 14 worse. A prior drawing the fit to the segment-based palm made the mean worse
     (1.27 -> 1.42 on 5 development recordings: the errors no longer differ). Since the fit was
-    batched (`handfit.SurfaceModels.icp_many`, `near`) it costs ~9 ms a fitted frame: every
-    2nd frame, which the studio asks for at 640x480 (`synth.studio.PALM_FIT_HINTS`; held out
-    1.28 -> 1.12 cm, 17 better and 6 worse, in one run of benchmarks/bench_stereo.py
-    --palm-fit 0), tracking runs at 59-65 pairs/s against 64-85 without the fit (frames in
-    memory, one core, four runs). Off unless asked: the generic hand model is the studio's.
+    batched (`handfit.SurfaceModels.icp_many`, `near`) it costs ~9 ms a fitted frame. Every
+    2nd frame (held out 1.28 -> 1.12 cm, 17 better and 6 worse, one run of
+    benchmarks/bench_stereo.py --palm-fit 0) it ran at 59-65 pairs/s against 64-85 without the
+    fit. With the segment's connectivity step (`segment_connect`) the fit searches more often
+    (box1 640: 8 -> 19 searches in 150 frames) and every 2nd frame fell to 52-58 pairs/s;
+    the studio asks for every 3rd frame (`synth.studio.PALM_FIT_HINTS`): 62-64 pairs/s
+    (frames in memory, one core, three runs), held out 1.03 cm median as with every 2nd frame
+    (by object box 0.81 / book 0.79 / bottle 1.37 against 0.77 / 0.77 / 1.36; 5 better and 9
+    worse). Off unless asked: the generic hand model is the studio's.
 
     `reacquire_dense` (dense pairing): views re-acquired together (`_reacquire`) are paired
     densely too (`_dense_pair`, kept when its 3D point is in the workspace) where no tracked
