@@ -413,7 +413,7 @@ SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as tabl
 # 1.3 frames > 5 cm), 3 cm joins the clutter again. At 320x240 (no fit) 1.68 -> 1.50 cm, book32
 # 2.25 -> 1.14 and bottle34 4.15 -> 1.66 cm (17 and 19 frames > 5 cm -> 0), box33 1.96 ->
 # 2.12 (the darkest skin's sparse segment). Held out (--more-seeds 20-25 --segment-connect 0,
-# one run): 640 1.12 -> 1.03 cm (bottle 1.73 -> 1.36), 320 1.54 -> 1.38, 27 of 36 better, 4
+# one run, the fit every 2nd frame): 640 1.12 -> 1.03 cm (bottle 1.73 -> 1.36), 320 1.54 -> 1.38, 27 of 36 better, 4
 # worse (bottle20 640 1.12 -> 1.26); frames > 5 cm at 640: 11.3 -> 1.0 (bottle20). The bundled
 # bottle demo got worse (1.41 -> 1.57 cm over its tracked frames; the grasps and retreats).
 SEGMENT_CONNECT = 0.015
@@ -1128,6 +1128,10 @@ class StereoHandTracker:
     (frames in memory, one core, three runs), held out 1.03 cm median as with every 2nd frame
     (by object box 0.81 / book 0.79 / bottle 1.37 against 0.77 / 0.77 / 1.36; 5 better and 9
     worse). Off unless asked: the generic hand model is the studio's.
+
+    `segment_connect` (m, `hand_point="segment"`): the segment keeps the largest 3D-connected
+    part of its hand points, in cubes of this size (`largest_component`; 0: all of them);
+    measured at `SEGMENT_CONNECT`.
 
     `reacquire_dense` (dense pairing): views re-acquired together (`_reacquire`) are paired
     densely too (`_dense_pair`, kept when its 3D point is in the workspace) where no tracked
