@@ -311,19 +311,6 @@ def dense_hand_points(left_gray: np.ndarray, right_gray: np.ndarray, state: Trac
     return X, w[sel].astype(np.float64)
 
 
-def _ndimage():
-    """scipy.ndimage, imported once (through scipy's lazy loader an import costs ~2 ms)."""
-    global _NDIMAGE
-    if _NDIMAGE is None:
-        from scipy import ndimage
-
-        _NDIMAGE = ndimage
-    return _NDIMAGE
-
-
-_NDIMAGE = None
-
-
 def largest_component(points: np.ndarray, voxel: float) -> np.ndarray:
     """Which of `points` (N, 3) belong to their largest 3D-connected part (bool (N,)): the
     points binned in cubes of `voxel`, cubes touching at a face, edge or corner connected
@@ -333,7 +320,8 @@ def largest_component(points: np.ndarray, voxel: float) -> np.ndarray:
     seeds 34 and 35: points 13-35 cm in front of the fingers at rest, the released bottle
     15-19 cm in front of the retreating hand, which held the segment centre 6-7 cm back);
     they are not joined to the hand by points less than a voxel apart."""
-    ndimage = _ndimage()
+    from scipy import ndimage
+
     P = np.asarray(points, float)
     keep = np.ones(len(P), bool)
     if len(P) < 2:
