@@ -1,0 +1,208 @@
+"""Re-measure the studio hand's learned palm-offset correction on calibration recordings.
+
+The segment centre -> palm centre offset of the studio hand (`synth.studio`: a hand-built part
+in the segment cloud's principal frame, a curl term, then a linear correction from the cloud's
+shape, `HAND_OFFSET_LINEAR_*`, and a constant left-frame remainder, `HAND_PALM_OFFSET_LEFT`)
+must be re-measured when the tracker, the pairing or the studio's hand changes. This script
+does the last two steps from scratch:
+
+1. tracks each calibration recording with the studio's shipped hints (skin initialisation,
+   `bench_stereo.product_hints`) and records, per frame, the segment centre, the hand-built
+   offset the tracker applied before the linear correction and the cloud's `cloud_descriptors`;
+2. fits the linear correction (`tracking.offset_model.fit_linear_offset`: ridge on the
+   standardised descriptors, Huber-reweighted) of truth - centre - hand-built offset (robot
+   frame);
+3. tracks again with the new correction, filters (`filter_centres`) and takes the median of
+   truth - filtered output (left frame) where both views track: the constant remainder.
+
+It prints both and writes them as JSON (`--out`), in the recording.json hints' format
+(`palm_offset_linear`, `palm_offset_left`). Nothing here is evaluated on the recordings it is
+fitted on; use `bench_stereo.py --hints FILE` on other seeds for that.
+
+    python benchmarks/calibrate_hand_offset.py --out /tmp/hand_offset.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from bench_stereo import product_hints, studio_recordings  # noqa: E402
+
+from demograsp.tracking.offset_model import fit_linear_offset  # noqa: E402
+
+CACHE = Path(os.environ.get("DEMOGRASP_BENCH_CACHE", "/tmp/demograsp_bench_stereo"))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """"11-13,40-43" -> [11, 12, 13, 40, 41, 42, 43]."""
+    out: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.strip().partition("-")
+        try:
+            lo, hi = int(a), int(b or a)
+        except ValueError:
+            raise SystemExit(f"--seeds: expected ranges like 11-13,40-43, got {text!r}") from None
+        if lo > hi or lo < 0:
+            raise SystemExit(f"--seeds: bad range {part!r}")
+        out += range(lo, hi + 1)
+    return out
+
+
+def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
+    """Track one recording as shipped and record, per frame, what the linear correction sees:
+    {"frame", "p" (segment centre), "handbuilt" (offset before the correction), "x"
+    (descriptors)} in the left camera frame (m)."""
+    import demograsp.recording as recording_mod
+    from demograsp.tracking import stereo
+
+    rows: dict[int, tuple] = {}
+    now = {"i": -1}
+    frames = recording_mod.Recording.frames
+    palm_offset = stereo.StereoHandTracker._palm_offset
+
+    def frames_counted(self, *a, **k):
+        for item in frames(self, *a, **k):
+            now["i"] = item[0]
+            yield item
+
+    def palm_offset_recorded(self, p, cov, tracking, points=None):
+        out = palm_offset(self, p, cov, tracking, points)
+        R = stereo.principal_frame(cov, p / np.linalg.norm(p), min_ratio=stereo.HAND_AXES_RATIO)
+        off = R @ self.hand_offset
+        if self.hand_offset_linear is not None and np.all(np.isfinite(off)):
+            extra = np.zeros(3)
+            if self.hand_curl_up:
+                extra = (self.hand_curl_up * stereo.curl_shortening(cov, self.hand_curl_extent)
+                         * self.robot_T_left[2, :3])
+            ref = self.hand_offset_ref
+            if ref is not None and float(off @ ref) < np.cos(np.radians(
+                    stereo.HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
+                off, extra = ref, np.zeros(3)
+            feats = features or self.hand_offset_linear[0]
+            x = stereo.cloud_descriptors(p[None] if points is None or len(points) == 0 else points,
+                                         p, cov, self.robot_T_left, feats, axes=R,
+                                         curl_extent=self.hand_curl_extent)
+            if np.all(np.isfinite(x)):
+                rows[now["i"]] = (np.array(p, float), off + extra, x)   # the frame's last call
+        return out
+
+    with mock.patch.object(recording_mod.Recording, "frames", frames_counted), \
+            mock.patch.object(stereo.StereoHandTracker, "_palm_offset", palm_offset_recorded):
+        tr = stereo.track_recording(path, progress=False, keep_states=False, back_frames=0,
+                                    palm_offset=np.asarray(hints["palm_offset_left"], float),
+                                    **stereo.hint_tracker_kwargs(hints))
+    tracked = ~tr.lost_left & ~tr.lost_right
+    idx = np.array(sorted(i for i in rows if 0 <= i < len(tr) and tracked[i]), int)
+    if len(idx) == 0:
+        return {"frame": idx, "p": np.zeros((0, 3)), "handbuilt": np.zeros((0, 3)),
+                "x": np.zeros((0, 0))}
+    return {"frame": idx, "p": np.array([rows[i][0] for i in idx]),
+            "handbuilt": np.array([rows[i][1] for i in idx]),
+            "x": np.array([rows[i][2] for i in idx])}
+
+
+def remainder(paths: list, hints: dict) -> np.ndarray:
+    """Median truth - filtered output (left frame, m) over the recordings, where both views
+    track, tracked with `hints` (its palm_offset_left taken out again)."""
+    from demograsp.recording import Recording
+    from demograsp.tracking.stereo import filter_centres, hint_tracker_kwargs, track_recording
+
+    res = []
+    for path in paths:
+        rec = Recording.open(path)
+        f = rec.truth().frames
+        truth_l = np.c_[f["xl"], f["yl"], f["zl"]]
+        tr = track_recording(path, progress=False, keep_states=False, palm_offset=None,
+                             **hint_tracker_kwargs(hints))
+        P, _c, _i = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
+                                   tr.scores_left, tr.scores_right, tr.lost_left, tr.lost_right,
+                                   rec.fps, rec.robot_T_left, depth_scale=tr.depth_scale)
+        T = np.asarray(rec.robot_T_left, float)
+        P_l = (P - T[:3, 3]) @ T[:3, :3]
+        both = ~tr.lost_left & ~tr.lost_right
+        res.append((truth_l - P_l)[both])
+    return np.nanmedian(np.concatenate(res), axis=0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", default="11-13,40-47",
+                    help="calibration seeds (default 11-13,40-47, the shipped constants' "
+                         "recordings: box 11, bottle 12 and book 13, then box, bottle and "
+                         "book at each of 40-47; bench_stereo.STUDIO_CALIB_SEEDS)")
+    ap.add_argument("--sizes", default="320,640", help="image widths (default 320,640)")
+    ap.add_argument("--alpha", type=float, default=3.0, help="ridge alpha (standardised)")
+    ap.add_argument("--features", help="descriptor groups, comma-separated (default: the "
+                         "shipped model's; see tracking.stereo.CLOUD_DESCRIPTORS)")
+    ap.add_argument("--out", type=Path, help="write the hints (JSON) here")
+    args = ap.parse_args(argv)
+    seeds = parse_seeds(args.seeds)
+    try:
+        widths = [int(w) for w in args.sizes.split(",")]
+    except ValueError:
+        raise SystemExit(f"--sizes: expected widths like 320,640, got {args.sizes!r}") from None
+    if args.alpha <= 0:
+        raise SystemExit(f"--alpha must be > 0, not {args.alpha}")
+    from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
+
+    if args.features and not set(args.features.split(",")) <= set(CLOUD_DESCRIPTORS):
+        raise SystemExit(f"--features: groups are {', '.join(CLOUD_DESCRIPTORS)}; got "
+                         f"{args.features!r}")
+    shipped_calib = {11: "box", 12: "bottle", 13: "book"}
+    specs = [(shipped_calib[s], s, 2) if s in shipped_calib else None for s in seeds]
+    specs = [sp for s, sp in zip(seeds, specs) if sp is not None] + [
+        (o, s, 2) for s in seeds if s not in shipped_calib for o in ("box", "bottle", "book")]
+    from demograsp.recording import Recording
+
+    recs = []
+    for w in widths:
+        recs += studio_recordings(CACHE, False, specs, sizes=((w, w * 3 // 4),))
+    X, Y, t0 = [], [], time.perf_counter()
+    feats = None
+    for name, path, size in recs:
+        h = product_hints(size)
+        feats = args.features.split(",") if args.features else h["palm_offset_linear"]["features"]
+        cap = capture(path, h, feats)
+        rec = Recording.open(path)
+        f = rec.truth().frames
+        truth_l = np.c_[f["xl"], f["yl"], f["zl"]][cap["frame"]]
+        T = np.asarray(rec.robot_T_left, float)
+        resid = truth_l - np.asarray(h["palm_offset_left"], float) - cap["p"] - cap["handbuilt"]
+        X.append(cap["x"])
+        Y.append(resid @ T[:3, :3].T)                  # robot frame
+        print(f"{name:<18} {len(cap['frame']):4d} frames  ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
+    model, stats = fit_linear_offset(np.concatenate(X), np.concatenate(Y), feats, args.alpha)
+    print(f"linear correction: {stats['frames']} frames, residual {stats['rms_before_cm']:.2f} "
+          f"-> {stats['rms_after_cm']:.2f} cm RMS, {100 * stats['downweighted']:.0f} % "
+          "downweighted")
+    left = []
+    for size in sorted({s for _n, _p, s in recs}):
+        h = {**product_hints(size), "palm_offset_linear": model}
+        left.append(remainder([p for _n, p, s in recs if s == size], h))
+    rem = np.mean(left, axis=0)
+    print("palm_offset_left (m):", np.round(rem, 4).tolist())
+    out = {"palm_offset_linear": model, "palm_offset_left": np.round(rem, 4).tolist(),
+           "calibration": {"recordings": [n for n, _p, _s in recs], "alpha": args.alpha,
+                           **stats}}
+    if args.out:
+        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
+        tmp.write_text(json.dumps(out, indent=1))
+        tmp.replace(args.out)
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,65 @@
+"""The learned palm-offset correction (tracking.offset_model): fresh random data each run."""
+
+import numpy as np
+import pytest
+
+from demograsp.tracking.offset_model import fit_linear_offset
+from demograsp.tracking.stereo import CLOUD_DESCRIPTORS, linear_offset_model
+
+FEATURES = ["axes", "sigmas", "height_quantiles", "median"]
+
+
+def _data(rng, n, W, b, noise=0.002):
+    k = W.shape[0]
+    X = rng.normal(0, 1, (n, k)) * rng.uniform(0.005, 0.05, k) + rng.normal(0, 0.05, k)
+    return X, X @ W + b + rng.normal(0, noise, (n, 3))
+
+
+def test_fit_recovers_a_linear_offset_despite_frames_tracked_on_the_wrong_thing():
+    """Y = X W + b + mm noise, with 10 % of the frames off by 5-15 cm (a track on the table):
+    the fitted model predicts fresh clean frames to within a few mm, much closer than plain
+    least squares over the same frames, and the bad frames are the ones downweighted."""
+    rng = np.random.default_rng()
+    k = sum(CLOUD_DESCRIPTORS[f] for f in FEATURES)
+    W = rng.normal(0, 0.3, (k, 3))
+    b = rng.normal(0, 0.01, 3)
+    X, Y = _data(rng, 1500, W, b)
+    bad = rng.random(len(X)) < 0.1
+    d = rng.normal(0, 1, (bad.sum(), 3))
+    Y[bad] += d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.05, 0.15, (bad.sum(), 1))
+    model, stats = fit_linear_offset(X, Y, FEATURES, alpha=1.0)
+    assert model["features"] == FEATURES and np.shape(model["weights"]) == (k, 3)
+    Xt, Yt = _data(rng, 500, W, b, noise=0.0)
+    err = np.linalg.norm(Xt @ np.asarray(model["weights"]) + model["bias"] - Yt, axis=1)
+    A = np.c_[X, np.ones(len(X))]
+    coef = np.linalg.lstsq(A, Y, rcond=None)[0]
+    err_ls = np.linalg.norm(np.c_[Xt, np.ones(len(Xt))] @ coef - Yt, axis=1)
+    assert np.sqrt(np.mean(err ** 2)) < 0.004
+    assert np.sqrt(np.mean(err ** 2)) < 0.5 * np.sqrt(np.mean(err_ls ** 2))
+    assert stats["frames"] == len(X) and stats["downweighted"] >= 0.09
+    assert stats["rms_after_cm"] < stats["rms_before_cm"]
+    # the tracker takes the model as it comes back (the hints' format)
+    feats, Wt, bt = linear_offset_model(model)
+    assert feats == FEATURES
+    np.testing.assert_allclose(Wt, model["weights"])
+    np.testing.assert_allclose(bt, model["bias"])
+
+
+def test_fit_leaves_out_non_finite_frames_and_refuses_bad_input():
+    rng = np.random.default_rng()
+    k = CLOUD_DESCRIPTORS["sigmas"]
+    W = rng.normal(0, 0.3, (k, 3))
+    X, Y = _data(rng, 200, W, np.zeros(3))
+    X[:20, 1] = np.nan
+    _model, stats = fit_linear_offset(X, Y, ["sigmas"])
+    assert stats["frames"] == 180
+    with pytest.raises(ValueError, match="columns"):
+        fit_linear_offset(X, Y, ["axes"])
+    with pytest.raises(ValueError, match="unknown descriptor"):
+        fit_linear_offset(X, Y, ["colour"])
+    with pytest.raises(ValueError, match="alpha"):
+        fit_linear_offset(X, Y, ["sigmas"], alpha=0.0)
+    with pytest.raises(ValueError, match="usable frames"):
+        fit_linear_offset(X[:4], Y[:4], ["sigmas"])
+    with pytest.raises(ValueError, match=r"\(n, 3\)"):
+        fit_linear_offset(X, Y[:, :2], ["sigmas"])
