@@ -202,6 +202,10 @@ STUDIO_FULL = [("box", 1, 1), ("bottle", 3, 2), ("book", 4, 2)]
 # recordings rendered only to measure calibration constants (the blob -> palm offset); never
 # evaluated (synth.studio.HAND_PALM_OFFSET_LEFT was measured on these)
 STUDIO_CALIB = [("box", 11, 2), ("bottle", 12, 2), ("book", 13, 2)]
+# more calibration-only seeds (box, bottle and book each): the learned palm-offset correction
+# (synth.studio.HAND_OFFSET_LINEAR_*) is fitted on these and the three above
+# (benchmarks/calibrate_hand_offset.py); never evaluated
+STUDIO_CALIB_SEEDS = tuple(range(40, 48))
 # more held-out seeds for the shipped path only: how often tracking fails outright (the three
 # above understated it; nothing was fitted on these)
 STUDIO_MORE = [("box", 14, 2), ("bottle", 15, 2), ("book", 16, 2), ("box", 17, 2),
@@ -224,7 +228,8 @@ def more_seeds(text: str | None) -> list[tuple[str, int, int]]:
         raise SystemExit(f"--more-seeds: expected A-B (e.g. 20-25), got {text!r}") from None
     if not 0 <= lo <= hi:
         raise SystemExit(f"--more-seeds: expected 0 <= A <= B, got {text!r}")
-    taken = {s for _o, s, _d in STUDIO_FULL + STUDIO_CALIB + STUDIO_MORE} | set(STUDIO_DEV_SEEDS)
+    taken = ({s for _o, s, _d in STUDIO_FULL + STUDIO_CALIB + STUDIO_MORE}
+             | set(STUDIO_DEV_SEEDS) | set(STUDIO_CALIB_SEEDS))
     if taken & set(range(lo, hi + 1)):
         raise SystemExit(f"--more-seeds {text}: seeds {sorted(taken)} are already used "
                          "(calibration, development or the fixed held-out set)")

@@ -303,7 +303,7 @@ def _demo_table(plan: StudioPlan, fps: float) -> dict[str, np.ndarray]:
 HAND_PALM_OFFSET_SEGMENT = (-0.0376, 0.0011, 0.0123)
 HAND_PALM_OFFSET_SEGMENT_LEFT = (-0.0209, -0.0120, 0.0352)   # the constant one, the fallback
 # (with the linear correction below; (-0.0015, -0.0006, 0.0030) before it)
-HAND_PALM_OFFSET_LEFT = (0.0003, 0.0020, -0.0012)
+HAND_PALM_OFFSET_LEFT = (-0.0003, 0.0004, -0.0011)
 # A hand curled round an object (the bottle's cylindrical grasp) shows a short segment cloud
 # of finger backs whose centre sits above the palm centre: where the cloud's major-axis sigma
 # is below HAND_CURL_EXTENT (the shortest resting, open hand of the same three recordings,
@@ -315,30 +315,35 @@ HAND_CURL_EXTENT = 0.045
 # of the per-frame offset from the segment cloud's shape (`tracking.stereo.cloud_descriptors`:
 # its principal axes in the robot frame, 9; its three sigmas; the 5/95 % heights of its
 # points about its centre; their median about the centre, 3), added where the cloud's axes
-# are defined. Ridge (alpha 3 on standardised descriptors, robust reweighting) on the
-# truth-minus-offset-centre residuals of the same calibration recordings (11/12/13, both
-# sizes, 2147 frames); HAND_PALM_OFFSET_LEFT refitted after it.
+# are defined. Ridge (alpha 3 on standardised descriptors, Huber reweighting:
+# `tracking.offset_model.fit_linear_offset`) on the truth-minus-offset-centre residuals of
+# calibration-only recordings: the three above and box, bottle and book at seeds 40-47 (both
+# sizes, 54 recordings, 17429 frames; benchmarks/calibrate_hand_offset.py re-measures it and
+# HAND_PALM_OFFSET_LEFT after it). Fitted on the three alone (2147 frames, as before) the
+# correction followed their skin and light: with today's tracker, development seeds 30-35 at
+# 640 went 1.19 -> 1.17 cm median but bottle34 1.73 -> 3.78; on the 54 they went 1.19 ->
+# 0.98 cm (13 of 18 better, box31 0.65 -> 1.05 the worst), at 320 1.50 -> 1.33.
 HAND_OFFSET_LINEAR_FEATURES = ("axes", "sigmas", "height_quantiles", "median")
 HAND_OFFSET_LINEAR_WEIGHTS = (
-    (0.00337812, -0.0015632, 1.34231e-05),
-    (-0.00165183, -0.000871462, -0.00240493),
-    (-0.00195681, -0.00134156, 0.000100483),
-    (-0.00152369, -0.00142658, -0.00168762),
-    (-0.00132782, 0.00312882, 0.00102487),
-    (-0.000934655, 0.000672382, 0.000385122),
-    (0.00317849, 3.71038e-06, 0.000407037),
-    (-0.000565598, 0.000923452, 0.000590393),
-    (0.000219375, -0.0033858, -0.00148604),
-    (0.0309701, -0.0421189, 0.0659748),
-    (0.017264, 0.103268, 0.0280992),
-    (-0.116558, 0.011558, 0.00121821),
-    (0.00446223, 0.0260461, -0.0137189),
-    (0.0481636, -0.00588826, -0.0108378),
-    (0.0768708, 0.0369235, -0.0458636),
-    (-0.303559, -0.247149, -0.117628),
-    (-0.366998, -0.387688, 0.1021026),
+    (-0.0215103, -0.0497104, 0.00850211),
+    (0.0391764, 0.0128461, -0.0189714),
+    (0.0260255, 0.0114119, 0.0175498),
+    (-0.0350115, 0.00475761, 0.0165623),
+    (-0.00652637, -0.032226, 0.0114546),
+    (-0.0391314, -0.001244, -0.010321),
+    (0.00434867, 0.0191333, 0.0201431),
+    (0.0314396, 0.00435076, 0.0212712),
+    (0.000887462, -0.0470361, -0.00540397),
+    (-0.369585, -0.411881, 0.659708),
+    (0.3516, 0.6167, 0.185728),
+    (-1.01417, -0.150717, -0.094776),
+    (-0.0564013, -0.0532188, -0.0285248),
+    (-0.218823, -0.0265618, -0.267373),
+    (-0.424256, -0.179419, -0.0919379),
+    (-2.06435, -1.04619, -0.183109),
+    (-0.442438, -0.636355, -0.410281),
 )
-HAND_OFFSET_LINEAR_BIAS = (0.0136094, -0.00828607, -0.00582954)
+HAND_OFFSET_LINEAR_BIAS = (0.0518913, -0.0584793, -0.0134478)
 # The hand-model fit (`tracking.handfit`; hints palm_fit_weight, palm_fit_every) on recordings
 # at least this wide. Chosen on the development seeds 30-35 at 640x480 (18 recordings): 1.59 ->
 # 1.45 cm median, every 2nd frame as well as every frame (1.448 / 1.447 cm), at ~60 against

@@ -895,9 +895,12 @@ class StereoHandTracker:
     learned linear correction of that per-frame offset from the segment cloud's shape
     (`cloud_descriptors`), added where the cloud's axes are defined (the curl term stays).
     Why: what the hand-built offset missed follows how the hand is seen (turned, curled,
-    partly behind the object). The studio hints: ridge (alpha 3, standardised, robust) of
-    the truth - offset-centre residual on axes (9) + sigmas + 5/95 % heights + median of
-    the calibration recordings 11/12/13 (both sizes), `palm_offset_left` refitted. Filtered
+    partly behind the object). The studio hints: ridge (alpha 3, standardised, robust;
+    `offset_model.fit_linear_offset`) of the truth - offset-centre residual on axes (9) +
+    sigmas + 5/95 % heights + median of calibration-only recordings (11/12/13 and the three
+    objects at seeds 40-47, both sizes; `benchmarks/calibrate_hand_offset.py`),
+    `palm_offset_left` refitted. The numbers below are from when it was fitted on 11/12/13
+    alone (`synth.studio` has today's). Filtered
     RMSE / worst / frames > 5 cm, filter seeds 0-7, each recording tracked end to end with
     and without it (same code): held-out 640 box1 1.19/2.2/0 -> 1.11/2.3/0, book4 0.73 ->
     0.71, bottle3 1.36/6.2/1.1 -> 1.24/6.2/1.6; 320 box1 1.06 -> 1.00, book4 0.97 -> 1.02,
