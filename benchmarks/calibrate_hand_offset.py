@@ -145,6 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--alpha", type=float, default=3.0, help="ridge alpha (standardised)")
     ap.add_argument("--features", help="descriptor groups, comma-separated (default: the "
                          "shipped model's; see tracking.stereo.CLOUD_DESCRIPTORS)")
+    ap.add_argument("--clip", type=float, default=None,
+                    help="also store each descriptor's [q, 1-q] quantile range for this tail "
+                         "fraction q (e.g. 0.005); the tracker clips descriptors into it")
+    ap.add_argument("--save-frames", type=Path,
+                    help="save the captured descriptors and targets here (.npz)")
     ap.add_argument("--out", type=Path, help="write the hints (JSON) here")
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.seeds)
@@ -183,7 +188,11 @@ def main(argv: list[str] | None = None) -> int:
         Y.append(resid @ T[:3, :3].T)                  # robot frame
         print(f"{name:<18} {len(cap['frame']):4d} frames  ({time.perf_counter() - t0:.0f} s)",
               flush=True)
-    model, stats = fit_linear_offset(np.concatenate(X), np.concatenate(Y), feats, args.alpha)
+    if args.save_frames:
+        np.savez(args.save_frames, X=np.concatenate(X), Y=np.concatenate(Y),
+                 features=np.array(feats))
+    model, stats = fit_linear_offset(np.concatenate(X), np.concatenate(Y), feats, args.alpha,
+                                     clip=args.clip)
     print(f"linear correction: {stats['frames']} frames, residual {stats['rms_before_cm']:.2f} "
           f"-> {stats['rms_after_cm']:.2f} cm RMS, {100 * stats['downweighted']:.0f} % "
           "downweighted")

@@ -53,6 +53,13 @@ def test_fit_leaves_out_non_finite_frames_and_refuses_bad_input():
     X[:20, 1] = np.nan
     _model, stats = fit_linear_offset(X, Y, ["sigmas"])
     assert stats["frames"] == 180
+    clipped, _ = fit_linear_offset(X, Y, ["sigmas"], clip=0.05)
+    C = np.asarray(clipped["clip"])
+    inside = np.all((X[20:] >= C[:, 0]) & (X[20:] <= C[:, 1]), axis=1)
+    assert C.shape == (k, 2) and np.all(C[:, 0] < C[:, 1])
+    assert 0.6 < inside.mean() < 0.95                  # 5 % tails cut in each of 3 columns
+    with pytest.raises(ValueError, match="tail fraction"):
+        fit_linear_offset(X, Y, ["sigmas"], clip=0.5)
     with pytest.raises(ValueError, match="columns"):
         fit_linear_offset(X, Y, ["axes"])
     with pytest.raises(ValueError, match="unknown descriptor"):

@@ -805,6 +805,33 @@ def test_linear_offset_adds_its_robot_frame_correction_where_the_axes_are_define
     np.testing.assert_allclose(lin._palm_offset(p, round_cov, tracking=False), b, atol=1e-15)
 
 
+def test_linear_offset_clip_bounds_the_descriptors_the_correction_sees():
+    """A model with a "clip" range: the correction is that of the descriptors clipped into it
+    (a cloud unlike the calibration clouds is not extrapolated to); inside the range it is
+    the unclipped one."""
+    rng = np.random.default_rng()
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    T = _random_robot_T_left(rng)
+    kw = dict(hand_offset=(-0.0376, 0.0011, 0.0123), hand_curl_up=-2.0)
+    W = rng.normal(0, 0.5, (3, 3))
+    model = {"features": ["sigmas"], "weights": W.tolist(), "bias": [0.0, 0.0, 0.0]}
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.8, 1.2)])
+    s = np.array([0.065, 0.04, 0.02])
+    cov = _random_cloud_cov(rng, s)
+    lo, hi = np.sort(s) * 0.5, np.sort(s) * 0.8               # every sigma above its range
+    plain = StereoHandTracker(cam, T, **kw)
+    wide = StereoHandTracker(cam, T, hand_offset_linear={**model, "clip": np.c_[
+        np.sort(s) * 0.5, np.sort(s) * 2.0].tolist()}, **kw)
+    tight = StereoHandTracker(cam, T, hand_offset_linear={**model, "clip": np.c_[lo, hi].tolist()},
+                              **kw)
+    a = plain._palm_offset(p, cov, tracking=False)
+    pts = rng.multivariate_normal(p, cov, 500)
+    np.testing.assert_allclose(wide._palm_offset(p, cov, tracking=False, points=pts) - a,
+                               T[:3, :3].T @ (np.sort(s) @ W), atol=1e-12)
+    np.testing.assert_allclose(tight._palm_offset(p, cov, tracking=False, points=pts) - a,
+                               T[:3, :3].T @ (hi @ W), atol=1e-12)
+
+
 def test_linear_offset_hints_reach_the_tracker_and_bad_ones_are_refused(tmp_path):
     from demograsp.errors import RecordingError
     from demograsp.tracking.stereo import hint_tracker_kwargs, tracking_hints
@@ -820,6 +847,12 @@ def test_linear_offset_hints_reach_the_tracker_and_bad_ones_are_refused(tmp_path
     with pytest.raises(RecordingError, match="palm_offset_linear.features"):
         tracking_hints({"tracking": {"palm_offset_linear": dict(model, features=["x"])}},
                        tmp_path / "r.json")
+    for clip in ([[0.0, 1.0]], [[1.0, 0.0]] * 4, [[0.0, float("nan")]] * 4):
+        with pytest.raises(RecordingError, match="palm_offset_linear.clip"):
+            tracking_hints({"tracking": {"palm_offset_linear": dict(model, clip=clip)}},
+                           tmp_path / "r.json")
+    ok = tracking_hints({"tracking": {"palm_offset_linear": dict(model, clip=[[0, 1]] * 4)}})
+    assert ok["palm_offset_linear"]["clip"].shape == (4, 2)
 
 
 def test_region_disparity_is_the_disparity_of_the_surface_under_the_region():

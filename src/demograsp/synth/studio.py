@@ -322,28 +322,53 @@ HAND_CURL_EXTENT = 0.045
 # HAND_PALM_OFFSET_LEFT after it). Fitted on the three alone (2147 frames, as before) the
 # correction followed their skin and light: with today's tracker, development seeds 30-35 at
 # 640 went 1.19 -> 1.17 cm median but bottle34 1.73 -> 3.78; on the 54 they went 1.19 ->
-# 0.98 cm (13 of 18 better, box31 0.65 -> 1.05 the worst), at 320 1.50 -> 1.33.
+# 0.98 cm (13 of 18 better, box31 0.65 -> 1.05 the worst), at 320 1.50 -> 1.33; with the
+# descriptors clipped (HAND_OFFSET_LINEAR_CLIP) 0.94 cm. Held out (bench_stereo --product-only
+# --more-seeds 20-25): 640 1.03 -> 0.88 cm median (0.91 without the clip), 320 1.38 -> 1.14;
+# but more frames > 5 cm on bottles, where the hand is mostly hidden (bottle24 3.7, bottle23
+# 2.3 at 640). HAND_PALM_OFFSET_LEFT is the unclipped fit's remainder (not re-measured with it).
 HAND_OFFSET_LINEAR_FEATURES = ("axes", "sigmas", "height_quantiles", "median")
 HAND_OFFSET_LINEAR_WEIGHTS = (
-    (-0.0215103, -0.0497104, 0.00850211),
-    (0.0391764, 0.0128461, -0.0189714),
-    (0.0260255, 0.0114119, 0.0175498),
-    (-0.0350115, 0.00475761, 0.0165623),
-    (-0.00652637, -0.032226, 0.0114546),
-    (-0.0391314, -0.001244, -0.010321),
-    (0.00434867, 0.0191333, 0.0201431),
-    (0.0314396, 0.00435076, 0.0212712),
-    (0.000887462, -0.0470361, -0.00540397),
-    (-0.369585, -0.411881, 0.659708),
-    (0.3516, 0.6167, 0.185728),
-    (-1.01417, -0.150717, -0.094776),
-    (-0.0564013, -0.0532188, -0.0285248),
-    (-0.218823, -0.0265618, -0.267373),
-    (-0.424256, -0.179419, -0.0919379),
-    (-2.06435, -1.04619, -0.183109),
-    (-0.442438, -0.636355, -0.410281),
+    (-0.0220048, -0.0498815, 0.00845143),
+    (0.0391918, 0.0128015, -0.0191552),
+    (0.0265348, 0.0115432, 0.0175749),
+    (-0.0351931, 0.00475165, 0.0167574),
+    (-0.0066864, -0.0323319, 0.0113435),
+    (-0.0391828, -0.00126433, -0.0103111),
+    (0.00474799, 0.0192557, 0.0201917),
+    (0.0316164, 0.00442633, 0.0212817),
+    (0.000749676, -0.0470499, -0.00559475),
+    (-0.372133, -0.410924, 0.660985),
+    (0.351543, 0.616936, 0.185975),
+    (-1.01576, -0.151075, -0.0948607),
+    (-0.0604677, -0.0530369, -0.0269046),
+    (-0.219224, -0.0268019, -0.266403),
+    (-0.42383, -0.179603, -0.0920614),
+    (-2.06101, -1.04445, -0.181992),
+    (-0.448881, -0.636509, -0.406209),
 )
-HAND_OFFSET_LINEAR_BIAS = (0.0518913, -0.0584793, -0.0134478)
+HAND_OFFSET_LINEAR_BIAS = (0.050472, -0.0590927, -0.0148857)
+# each descriptor clipped into the calibration frames' 2 / 98 % quantiles before the correction
+# (fit_linear_offset clip=0.02; chosen on the development seeds against 0.005 and none)
+HAND_OFFSET_LINEAR_CLIP = (
+    (-0.983227, -0.628787),
+    (-0.671034, 0.0521354),
+    (-0.403983, 0.28409),
+    (-0.668718, 0.123832),
+    (0.275738, 0.980548),
+    (-0.813392, 0.309776),
+    (-0.244819, 0.510848),
+    (-0.799423, 0.335859),
+    (-0.998934, -0.440979),
+    (0.00675252, 0.0238362),
+    (0.0207072, 0.0433762),
+    (0.0333276, 0.0690803),
+    (-0.0644944, -0.0175101),
+    (0.0123483, 0.0530533),
+    (-0.0203103, 0.00323524),
+    (-0.00556237, 0.00493068),
+    (-0.00125354, 0.0102874),
+)
 # The hand-model fit (`tracking.handfit`; hints palm_fit_weight, palm_fit_every) on recordings
 # at least this wide. Chosen on the development seeds 30-35 at 640x480 (18 recordings): 1.59 ->
 # 1.45 cm median, every 2nd frame as well as every frame (1.448 / 1.447 cm), at ~60 against
@@ -373,7 +398,8 @@ def studio_tracking_hints(size: tuple[int, int] | None = None) -> dict:
             "palm_offset_curl_up": HAND_CURL_UP, "hand_curl_extent_m": HAND_CURL_EXTENT,
             "palm_offset_linear": {"features": list(HAND_OFFSET_LINEAR_FEATURES),
                                    "weights": [list(r) for r in HAND_OFFSET_LINEAR_WEIGHTS],
-                                   "bias": list(HAND_OFFSET_LINEAR_BIAS)}}
+                                   "bias": list(HAND_OFFSET_LINEAR_BIAS),
+                                   "clip": [list(r) for r in HAND_OFFSET_LINEAR_CLIP]}}
 
 
 def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, seed: int = 0,

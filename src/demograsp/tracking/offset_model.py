@@ -14,8 +14,8 @@ import numpy as np
 
 
 def fit_linear_offset(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[str, ...],
-                      alpha: float = 3.0, rounds: int = 4, huber: float = 1.345
-                      ) -> tuple[dict, dict]:
+                      alpha: float = 3.0, rounds: int = 4, huber: float = 1.345,
+                      clip: float | None = None) -> tuple[dict, dict]:
     """Fit Y (n, 3; robot frame, m: truth - centre - hand-built offset) ~ X @ W + b from the
     descriptors X (n, k) of the `features` groups -> (model, stats).
 
@@ -23,7 +23,9 @@ def fit_linear_offset(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[
     X's own units), `stats` {"frames", "rms_before_cm" (about the median), "rms_after_cm",
     "downweighted" (fraction)}. Ridge with `alpha` on standardised columns; then `rounds` of
     Huber reweighting on the residual length (frames beyond `huber` robust sigmas past the
-    median residual get weight c / r). Rows with a non-finite value are left out; ValueError
+    median residual get weight c / r). `clip` (a tail fraction, e.g. 0.005): the model also
+    carries each descriptor's [clip, 1 - clip] quantile range ("clip"), into which the tracker
+    clips a frame's descriptors. Rows with a non-finite value are left out; ValueError
     for mismatched shapes, fewer frames than 2 k, or a bad alpha."""
     from sklearn.linear_model import Ridge
 
@@ -64,5 +66,10 @@ def fit_linear_offset(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[
     after = np.sqrt(np.mean(np.sum((Y - X @ W - b) ** 2, axis=1)))
     out = {"features": list(features), "weights": [[float(v) for v in row] for row in W],
            "bias": [float(v) for v in b]}
+    if clip is not None:
+        if not 0 <= clip < 0.5:
+            raise ValueError(f"clip must be a tail fraction in [0, 0.5), not {clip!r}")
+        q = np.quantile(X, [clip, 1.0 - clip], axis=0).T
+        out["clip"] = [[float(a), float(c)] for a, c in q]
     return out, {"frames": int(len(X)), "rms_before_cm": float(100 * before),
                  "rms_after_cm": float(100 * after), "downweighted": float(np.mean(w < 1.0))}

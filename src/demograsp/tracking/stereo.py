@@ -497,6 +497,24 @@ def linear_offset_model(model: dict, source: str = "hand_offset_linear"
     return list(feats), W, b
 
 
+def linear_offset_clip(model: dict, source: str = "hand_offset_linear") -> np.ndarray | None:
+    """The optional descriptor range of a linear palm-offset model (`linear_offset_model`):
+    "clip" [[lo, hi], ...] (k x 2, lo <= hi, finite) -> (k, 2) array, or None without one;
+    ValueError naming `source` otherwise. The tracker clips each descriptor into it before
+    the correction, so a cloud unlike any the model was fitted on (a hand mostly hidden
+    behind the object) is not extrapolated to."""
+    if model.get("clip") is None:
+        return None
+    k = sum(CLOUD_DESCRIPTORS[f] for f in model["features"])
+    try:
+        C = np.asarray(model["clip"], float).reshape(k, 2)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}.clip must be {k} pairs [lo, hi]") from None
+    if not (np.all(np.isfinite(C)) and np.all(C[:, 0] <= C[:, 1])):
+        raise ValueError(f"{source}.clip must be finite pairs with lo <= hi")
+    return C
+
+
 def hand_posterior_image(tracker: EMShiftTracker, frame_bgr: np.ndarray,
                          box: tuple[int, int, int, int]) -> np.ndarray | None:
     """P(hand | feature bin) of every pixel of `box` (x0, y0, x1, y1), averaged over 3x3
@@ -1220,6 +1238,8 @@ class StereoHandTracker:
         self.hand_curl_extent = float(hand_curl_extent)
         self.hand_offset_linear = None if hand_offset_linear is None else \
             linear_offset_model(hand_offset_linear)
+        self.hand_offset_clip = None if hand_offset_linear is None else \
+            linear_offset_clip(hand_offset_linear)
         self.table_z = None if table_z is None else float(table_z)
         self.hand_offset = None if hand_offset is None else np.asarray(hand_offset,
                                                                        float).reshape(3)
@@ -1736,6 +1756,8 @@ class StereoHandTracker:
                                   p, cov, self.robot_T_left, feats, axes=R,
                                   curl_extent=self.hand_curl_extent)
             if np.all(np.isfinite(x)):
+                if self.hand_offset_clip is not None:
+                    x = np.clip(x, self.hand_offset_clip[:, 0], self.hand_offset_clip[:, 1])
                 # robot-frame correction of the hand-built offset, into the left frame
                 corr = self.robot_T_left[:3, :3].T @ (x @ W + b)
         ref = self.hand_offset_ref
@@ -2596,7 +2618,13 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
                                               "tracking.palm_offset_linear")
         except ValueError as e:
             raise RecordingError(str(e), source) from None
+        try:
+            clip = linear_offset_clip(out["palm_offset_linear"], "tracking.palm_offset_linear")
+        except ValueError as e:
+            raise RecordingError(str(e), source) from None
         out["palm_offset_linear"] = {"features": feats, "weights": W, "bias": b}
+        if clip is not None:
+            out["palm_offset_linear"]["clip"] = clip
     for key in ("palm_offset_curl_up", "hand_curl_extent_m", "palm_fit_weight"):
         if key in out:
             try:
