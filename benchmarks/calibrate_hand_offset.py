@@ -67,6 +67,7 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
     from demograsp.tracking import stereo
 
     rows: dict[int, tuple] = {}
+    check = {True: 0, False: 0}
     now = {"i": -1}
     frames = recording_mod.Recording.frames
     palm_offset = stereo.StereoHandTracker._palm_offset
@@ -77,6 +78,7 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
             yield item
 
     def palm_offset_recorded(self, p, cov, tracking, points=None):
+        last = self._off_last
         out = palm_offset(self, p, cov, tracking, points)
         R = stereo.principal_frame(cov, p / np.linalg.norm(p), min_ratio=stereo.HAND_AXES_RATIO)
         off = R @ self.hand_offset
@@ -95,6 +97,16 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
                                          curl_extent=self.hand_curl_extent)
             if np.all(np.isfinite(x)):
                 rows[now["i"]] = (np.array(p, float), off + extra, x)   # the frame's last call
+                # self-check: this replica of the tracker's hand-built part plus the tracker's
+                # own correction must give what the tracker returned (unless rate-limited)
+                _f, W, b = self.hand_offset_linear
+                xc = x if self.hand_offset_clip is None else np.clip(
+                    x, self.hand_offset_clip[:, 0], self.hand_offset_clip[:, 1])
+                want = off + extra + self.robot_T_left[:3, :3].T @ (xc @ W + b)
+                limited = tracking and last is not None and np.linalg.norm(
+                    want - last) > self.hand_offset_rate / self.fps
+                if (features is None or list(features) == list(_f)) and not limited:
+                    check[bool(out is not None and np.allclose(out, want, atol=1e-9))] += 1
         return out
 
     with mock.patch.object(recording_mod.Recording, "frames", frames_counted), \
@@ -102,6 +114,10 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
         tr = stereo.track_recording(path, progress=False, keep_states=False, back_frames=0,
                                     palm_offset=np.asarray(hints["palm_offset_left"], float),
                                     **stereo.hint_tracker_kwargs(hints))
+    if check[False]:
+        print(f"  warning, {path.name}: the replica of the tracker's hand-built offset differs "
+              f"from the tracker's on {check[False]} of {check[True] + check[False]} frames "
+              "(StereoHandTracker._palm_offset changed?)", file=sys.stderr)
     tracked = ~tr.lost_left & ~tr.lost_right
     idx = np.array(sorted(i for i in rows if 0 <= i < len(tr) and tracked[i]), int)
     if len(idx) == 0:

@@ -911,8 +911,9 @@ class StereoHandTracker:
     box1 640 1.27 -> 1.64, bottle3 640 1.37 -> 1.47, book4 640 0.74 -> 0.72).
     `hand_offset_linear` ({"features", "weights", "bias"}, robot frame, m; None = off): a
     learned linear correction of that per-frame offset from the segment cloud's shape
-    (`cloud_descriptors`), added where the cloud's axes are defined (the curl term stays).
-    Why: what the hand-built offset missed follows how the hand is seen (turned, curled,
+    (`cloud_descriptors`), added where the cloud's axes are defined (the curl term stays);
+    with an optional "clip" range (`linear_offset_clip`) the descriptors are clipped into it
+    first. Why: what the hand-built offset missed follows how the hand is seen (turned, curled,
     partly behind the object). The studio hints: ridge (alpha 3, standardised, robust;
     `offset_model.fit_linear_offset`) of the truth - offset-centre residual on axes (9) +
     sigmas + 5/95 % heights + median of calibration-only recordings (11/12/13 and the three
@@ -2576,8 +2577,9 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     curl_up x (how far the segment cloud's major-axis sigma is below the extent,
     `curl_shortening`) along the robot's up axis, for a hand curled round an object
     (`StereoHandTracker` `hand_curl_up`); `palm_offset_linear` {"features": [...], "weights":
-    k x 3, "bias": 3} (robot frame, m): a linear correction of that per-frame offset from the
-    segment cloud's `cloud_descriptors` (`StereoHandTracker` `hand_offset_linear`);
+    k x 3, "bias": 3, optional "clip": k x [lo, hi]} (robot frame, m): a linear correction of
+    that per-frame offset from the segment cloud's `cloud_descriptors`, clipped into "clip"
+    first (`StereoHandTracker` `hand_offset_linear`);
     `palm_fit_weight` (0-1): the weight of the palm of a hand model fitted to the segment cloud
     in the mean with the segment-based palm (`StereoHandTracker` `palm_fit`, `handfit`);
     `palm_fit_every` (whole number >= 1, default `PALM_FIT_EVERY`): fit every this many
