@@ -37,7 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from bench_stereo import product_hints, studio_recordings  # noqa: E402
+from bench_stereo import STUDIO_CALIB, product_hints, studio_recordings  # noqa: E402
 
 from demograsp.tracking.offset_model import fit_linear_offset  # noqa: E402
 
@@ -67,7 +67,6 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
     from demograsp.tracking import stereo
 
     rows: dict[int, tuple] = {}
-    check = {True: 0, False: 0}
     now = {"i": -1}
     frames = recording_mod.Recording.frames
     palm_offset = stereo.StereoHandTracker._palm_offset
@@ -78,46 +77,21 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
             yield item
 
     def palm_offset_recorded(self, p, cov, tracking, points=None):
-        last = self._off_last
-        out = palm_offset(self, p, cov, tracking, points)
-        R = stereo.principal_frame(cov, p / np.linalg.norm(p), min_ratio=stereo.HAND_AXES_RATIO)
-        off = R @ self.hand_offset
+        R, off, extra = self.hand_built_offset(p, cov)
         if self.hand_offset_linear is not None and np.all(np.isfinite(off)):
-            extra = np.zeros(3)
-            if self.hand_curl_up:
-                extra = (self.hand_curl_up * stereo.curl_shortening(cov, self.hand_curl_extent)
-                         * self.robot_T_left[2, :3])
-            ref = self.hand_offset_ref
-            if ref is not None and float(off @ ref) < np.cos(np.radians(
-                    stereo.HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
-                off, extra = ref, np.zeros(3)
             feats = features or self.hand_offset_linear[0]
             x = stereo.cloud_descriptors(p[None] if points is None or len(points) == 0 else points,
                                          p, cov, self.robot_T_left, feats, axes=R,
                                          curl_extent=self.hand_curl_extent)
             if np.all(np.isfinite(x)):
                 rows[now["i"]] = (np.array(p, float), off + extra, x)   # the frame's last call
-                # self-check: this replica of the tracker's hand-built part plus the tracker's
-                # own correction must give what the tracker returned (unless rate-limited)
-                _f, W, b = self.hand_offset_linear
-                xc = x if self.hand_offset_clip is None else np.clip(
-                    x, self.hand_offset_clip[:, 0], self.hand_offset_clip[:, 1])
-                want = off + extra + self.robot_T_left[:3, :3].T @ (xc @ W + b)
-                limited = tracking and last is not None and np.linalg.norm(
-                    want - last) > self.hand_offset_rate / self.fps
-                if (features is None or list(features) == list(_f)) and not limited:
-                    check[bool(out is not None and np.allclose(out, want, atol=1e-9))] += 1
-        return out
+        return palm_offset(self, p, cov, tracking, points)
 
     with mock.patch.object(recording_mod.Recording, "frames", frames_counted), \
             mock.patch.object(stereo.StereoHandTracker, "_palm_offset", palm_offset_recorded):
         tr = stereo.track_recording(path, progress=False, keep_states=False, back_frames=0,
                                     palm_offset=np.asarray(hints["palm_offset_left"], float),
                                     **stereo.hint_tracker_kwargs(hints))
-    if check[False]:
-        print(f"  warning, {path.name}: the replica of the tracker's hand-built offset differs "
-              f"from the tracker's on {check[False]} of {check[True] + check[False]} frames "
-              "(StereoHandTracker._palm_offset changed?)", file=sys.stderr)
     tracked = ~tr.lost_left & ~tr.lost_right
     idx = np.array(sorted(i for i in rows if 0 <= i < len(tr) and tracked[i]), int)
     if len(idx) == 0:
@@ -175,25 +149,28 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--sizes: expected widths like 320,640, got {args.sizes!r}") from None
     if args.alpha <= 0:
         raise SystemExit(f"--alpha must be > 0, not {args.alpha}")
+    if args.clip is not None and not 0 <= args.clip < 0.5:
+        raise SystemExit(f"--clip must be a tail fraction in [0, 0.5), not {args.clip}")
     from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
 
     if args.features and not set(args.features.split(",")) <= set(CLOUD_DESCRIPTORS):
         raise SystemExit(f"--features: groups are {', '.join(CLOUD_DESCRIPTORS)}; got "
                          f"{args.features!r}")
-    shipped_calib = {11: "box", 12: "bottle", 13: "book"}
-    specs = [(shipped_calib[s], s, 2) if s in shipped_calib else None for s in seeds]
-    specs = [sp for s, sp in zip(seeds, specs) if sp is not None] + [
-        (o, s, 2) for s in seeds if s not in shipped_calib for o in ("box", "bottle", "book")]
+    # the first calibration seeds hold one object each (bench_stereo.STUDIO_CALIB), the others
+    # all three
+    one = {seed: obj for obj, seed, _d in STUDIO_CALIB}
+    specs = [(one[s], s, 2) for s in seeds if s in one] + [
+        (o, s, 2) for s in seeds if s not in one for o in ("box", "bottle", "book")]
     from demograsp.recording import Recording
 
     recs = []
     for w in widths:
         recs += studio_recordings(CACHE, False, specs, sizes=((w, w * 3 // 4),))
     X, Y, t0 = [], [], time.perf_counter()
-    feats = None
+    feats = (args.features.split(",") if args.features
+             else product_hints((640, 480))["palm_offset_linear"]["features"])
     for name, path, size in recs:
         h = product_hints(size)
-        feats = args.features.split(",") if args.features else h["palm_offset_linear"]["features"]
         cap = capture(path, h, feats)
         rec = Recording.open(path)
         f = rec.truth().frames
@@ -205,8 +182,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<18} {len(cap['frame']):4d} frames  ({time.perf_counter() - t0:.0f} s)",
               flush=True)
     if args.save_frames:
-        np.savez(args.save_frames, X=np.concatenate(X), Y=np.concatenate(Y),
-                 features=np.array(feats))
+        tmp = args.save_frames.with_name(args.save_frames.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, X=np.concatenate(X), Y=np.concatenate(Y), features=np.array(feats))
+        tmp.replace(args.save_frames)
     model, stats = fit_linear_offset(np.concatenate(X), np.concatenate(Y), feats, args.alpha,
                                      clip=args.clip)
     print(f"linear correction: {stats['frames']} frames, residual {stats['rms_before_cm']:.2f} "

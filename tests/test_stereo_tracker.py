@@ -805,6 +805,24 @@ def test_linear_offset_adds_its_robot_frame_correction_where_the_axes_are_define
     np.testing.assert_allclose(lin._palm_offset(p, round_cov, tracking=False), b, atol=1e-15)
 
 
+def test_hand_built_offset_is_the_palm_offset_before_the_linear_correction():
+    """`hand_built_offset` (what the calibration fits the correction to) plus the correction is
+    the tracker's offset, on a fresh random cloud with defined axes, not tracking."""
+    rng = np.random.default_rng()
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    T = _random_robot_T_left(rng)
+    bias = rng.normal(0, 0.01, 3)
+    tr = StereoHandTracker(cam, T, hand_offset=(-0.0376, 0.0011, 0.0123), hand_curl_up=-2.0,
+                           hand_offset_linear={"features": ["sigmas"],
+                                               "weights": np.zeros((3, 3)).tolist(),
+                                               "bias": bias.tolist()})
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.8, 1.2)])
+    cov = _random_cloud_cov(rng, np.array([0.03, 0.02, 0.008]))
+    _R, off, extra = tr.hand_built_offset(p, cov)
+    np.testing.assert_allclose(tr._palm_offset(p, cov, tracking=False), off + extra
+                               + T[:3, :3].T @ bias, atol=1e-12)
+
+
 def test_linear_offset_clip_bounds_the_descriptors_the_correction_sees():
     """A model with a "clip" range: the correction is that of the descriptors clipped into it
     (a cloud unlike the calibration clouds is not extrapolated to); inside the range it is

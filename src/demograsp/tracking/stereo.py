@@ -60,8 +60,8 @@ this on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). `palm_fit` (hi
 `palm_fit_weight`, `handfit.PalmFitter`) averages a gated, faster fit, whose poses are also
 judged by the depth image, into the segment-based palm instead: every 3rd frame, which the
 studio asks for at 640x480 (off unless asked; numbers at `StereoHandTracker`). With the segment
-kept to its largest connected part (`largest_component`) the held-out 640 median is 1.03 cm
-(1.12 without that step) at 62-64 pairs/s.
+kept to its largest connected part (`largest_component`) and the learned offset correction
+fitted on 54 calibration recordings (`synth.studio`), the held-out 640 median is 0.88 cm.
 """
 
 from __future__ import annotations
@@ -1733,24 +1733,43 @@ class StereoHandTracker:
                 p = np.full(3, np.nan)
         return pts, p, cov
 
-    def _palm_offset(self, p: np.ndarray, cov: np.ndarray, tracking: bool,
-                     points: np.ndarray | None = None) -> np.ndarray | None:
-        """The segment centre -> palm centre offset of this frame (left frame, m; None before
-        any is known): `hand_offset` in the cloud's principal frame (`principal_frame`), the
-        last one where the axes are undefined, `hand_offset_ref` where it turns more than
-        `HAND_OFFSET_MAX_DEG` from it, plus the curl term (`hand_curl_up`) and the linear
-        correction (`hand_offset_linear`, from the cloud's `points`; both only where the axes
-        are defined), turned at most `hand_offset_rate` m/s from the last frame's while
-        `tracking` (not after a restart)."""
+    def _turned_from(self, off: np.ndarray, ref: np.ndarray | None) -> bool:
+        """Whether `off` points more than `HAND_OFFSET_MAX_DEG` away from `ref` (never without
+        a `ref`)."""
+        return ref is not None and float(off @ ref) < np.cos(np.radians(
+            HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref))
+
+    def hand_built_offset(self, p: np.ndarray, cov: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """This frame's segment centre -> palm centre offset before the linear correction
+        (left frame, m) and the cloud's principal frame: (R, offset, curl term). The offset is
+        `hand_offset` in the principal frame (`principal_frame`), or `hand_offset_ref` (curl
+        term 0) where that turns more than `HAND_OFFSET_MAX_DEG` from it; NaN where the
+        cloud's axes are undefined. `benchmarks/calibrate_hand_offset.py` fits the linear
+        correction to what this leaves."""
         assert self.hand_offset is not None
         R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=HAND_AXES_RATIO)
         off = R @ self.hand_offset               # NaN where the cloud's axes are undefined
         extra = np.zeros(3)
-        corr = np.zeros(3)
-        if self.hand_curl_up and np.all(np.isfinite(off)):
+        if not np.all(np.isfinite(off)):
+            return R, off, extra
+        if self.hand_curl_up:
             # a curled hand's palm centre lies below its cloud's centre (robot up, left frame)
             extra = (self.hand_curl_up * curl_shortening(cov, self.hand_curl_extent)
                      * self.robot_T_left[2, :3])
+        if self._turned_from(off, self.hand_offset_ref):
+            off, extra = self.hand_offset_ref, np.zeros(3)   # the cloud's axes are not the hand's
+        return R, off, extra
+
+    def _palm_offset(self, p: np.ndarray, cov: np.ndarray, tracking: bool,
+                     points: np.ndarray | None = None) -> np.ndarray | None:
+        """The segment centre -> palm centre offset of this frame (left frame, m; None before
+        any is known): `hand_built_offset`, the last one where the axes are undefined, plus the
+        linear correction (`hand_offset_linear`, from the cloud's `points`; only where the axes
+        are defined), turned at most `hand_offset_rate` m/s from the last frame's while
+        `tracking` (not after a restart)."""
+        R, off, extra = self.hand_built_offset(p, cov)
+        corr = np.zeros(3)
         if self.hand_offset_linear is not None and np.all(np.isfinite(off)):
             feats, W, b = self.hand_offset_linear
             x = cloud_descriptors(p[None] if points is None or len(points) == 0 else points,
@@ -1761,14 +1780,12 @@ class StereoHandTracker:
                     x = np.clip(x, self.hand_offset_clip[:, 0], self.hand_offset_clip[:, 1])
                 # robot-frame correction of the hand-built offset, into the left frame
                 corr = self.robot_T_left[:3, :3].T @ (x @ W + b)
-        ref = self.hand_offset_ref
         if not np.all(np.isfinite(off)):
             off, extra = self._off_last, np.zeros(3)
-            if self.hand_curl_up:
-                ref = None         # the last offset (its curl part included) as it was
-        if off is not None and ref is not None and float(off @ ref) < np.cos(np.radians(
-                HAND_OFFSET_MAX_DEG)) * float(np.linalg.norm(off) * np.linalg.norm(ref)):
-            off, extra = ref, np.zeros(3)       # the cloud's axes are not the hand's
+            # the last offset (its curl part included) as it was, with a curl term
+            if off is not None and not self.hand_curl_up and self._turned_from(
+                    off, self.hand_offset_ref):
+                off = self.hand_offset_ref
         if off is not None:
             off = off + extra + corr
         if off is not None and tracking and self._off_last is not None:
@@ -2618,9 +2635,6 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
         try:
             feats, W, b = linear_offset_model(out["palm_offset_linear"],
                                               "tracking.palm_offset_linear")
-        except ValueError as e:
-            raise RecordingError(str(e), source) from None
-        try:
             clip = linear_offset_clip(out["palm_offset_linear"], "tracking.palm_offset_linear")
         except ValueError as e:
             raise RecordingError(str(e), source) from None
