@@ -215,6 +215,9 @@ STUDIO_MORE = [("box", 14, 2), ("bottle", 15, 2), ("book", 16, 2), ("box", 17, 2
 # seeds looked at while developing (the hand-model fit's weight, the dense re-acquisition, the
 # offset residual study): not fresh any more, so `--more-seeds` refuses them
 STUDIO_DEV_SEEDS = tuple(range(30, 36))
+# bottles only, at 640x480: the frames > 5 cm while the hand reaches behind the bottle
+# (`tracking.stereo.OCCLUSION_LATERAL` was chosen on them)
+STUDIO_DEV_BOTTLE_SEEDS = tuple(range(50, 60))
 
 
 def more_seeds(text: str | None) -> list[tuple[str, int, int]]:
@@ -229,7 +232,7 @@ def more_seeds(text: str | None) -> list[tuple[str, int, int]]:
     if not 0 <= lo <= hi:
         raise SystemExit(f"--more-seeds: expected 0 <= A <= B, got {text!r}")
     taken = ({s for _o, s, _d in STUDIO_FULL + STUDIO_CALIB + STUDIO_MORE}
-             | set(STUDIO_DEV_SEEDS) | set(STUDIO_CALIB_SEEDS))
+             | set(STUDIO_DEV_SEEDS) | set(STUDIO_DEV_BOTTLE_SEEDS) | set(STUDIO_CALIB_SEEDS))
     if taken & set(range(lo, hi + 1)):
         raise SystemExit(f"--more-seeds {text}: seeds {sorted(taken)} are already used "
                          "(calibration, development or the fixed held-out set)")

@@ -389,6 +389,68 @@ def test_depth_scale_keeps_the_ray_and_lets_the_depth_coast(cam):
     assert moved["side", 400.0] > 0.7 * moved["side", 1.0], moved
 
 
+def test_smoothing_runs_across_the_filters_own_restart(reach, cam):
+    """Both views drift 25-125 px sideways for 5 frames (the visible part of a hand sliding
+    off it), then are lost for 10: the filter coasts away, and when the hand is seen again
+    it restarts itself. Smoothed across that restart, the coasted frames are pulled back by
+    the frames after it; cut there (`smooth_across_reinit=False`), they keep the drift. A
+    restart of the trackers (`restarts`) is cut either way. Fresh noise and place each run."""
+    rng = np.random.default_rng()
+    ul, ur = noisy_views(cam, reach, 1.0, rng)
+    n = len(reach)
+    k = int(rng.integers(60, 220))
+    drift = 25.0 * np.arange(1, 6)
+    ul[k - 5:k, 0] += drift
+    ur[k - 5:k, 0] += drift
+    lost = np.zeros(n, bool)
+    lost[k:k + 10] = True
+    ones = np.ones(n)
+    seed = int(rng.integers(1 << 30))
+    err, out = {}, {}
+    for across in (False, True):
+        P, _c, info = filter_centres(cam, ul, ur, ones, ones, lost, lost, FPS, seed=seed,
+                                     smooth_across_reinit=across)
+        assert info["restarts"] == 2                     # the start and the one after the gap
+        err[across] = float(np.sqrt(np.mean(np.sum((P[k:k + 10] - reach[k:k + 10]) ** 2, 1))))
+        restarts = np.zeros(n, bool)
+        restarts[k + 10] = True
+        out[across] = filter_centres(cam, ul, ur, ones, ones, lost, lost, FPS, seed=seed,
+                                     smooth_across_reinit=across, restarts=restarts)[0]
+    assert err[True] < 0.6 * err[False], (err, k, seed)
+    assert np.array_equal(out[True], out[False], equal_nan=True)
+
+
+def test_occlusion_lateral_lets_a_hidden_hands_sideways_jump_coast_too(cam):
+    """With `occlusion_lateral` a large depth scale damps a sideways jump of the measurement
+    as well (the visible wrist of a hand behind the bottle is off across the ray), while at
+    depth scale 1 the filter is unchanged, bit for bit. Fresh random point and jump each
+    run; negative powers are refused."""
+    rng = np.random.default_rng()
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.9, 1.2)])
+    side = np.cross(p / np.linalg.norm(p), [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    q = (p + side * rng.uniform(0.01, 0.02))[None]
+    C = np.diag([0.001, 0.001, 0.003]) ** 2
+    moved = {}
+    for lateral in (0.0, 0.5):
+        for scale in (1.0, 400.0):
+            tot, ests = 0.0, []
+            for seed in range(3):
+                pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=seed, measurement_cov=C,
+                                      occlusion_lateral=lateral)
+                before = _settled_at(pf, cam, p)
+                pf.predict()
+                est = pf.update(cam.project(q, "left")[0], cam.project(q, "right")[0],
+                                depth_scale=scale)
+                tot += float(np.linalg.norm(est.p_left - before)) / 3
+                ests.append(est.p_left)
+            moved[lateral, scale] = (tot, np.array(ests))
+    assert np.array_equal(moved[0.0, 1.0][1], moved[0.5, 1.0][1])
+    assert moved[0.5, 400.0][0] < 0.7 * moved[0.0, 400.0][0], moved
+    with pytest.raises(ValueError, match="occlusion_lateral"):
+        ParticleFilter3D(cam, occlusion_lateral=-1.0)
+
+
 # --------------------------------------------------------------------------- segment hand point
 @pytest.fixture(scope="module")
 def ball_scene():

@@ -84,6 +84,10 @@ class ParticleFilter3D:
     just re-acquired) drags the whole cloud; with this on, the measurement covariance is
     inflated by the Student-t factor (nu + d2) / (nu + 3) of its distance d2 from the
     predicted cloud (one EM step of a Student-t measurement).
+    `occlusion_lateral`: with an `update(depth_scale=s)` above 1 the measurement's whole
+    covariance is first multiplied by s ** occlusion_lateral (then the ray's variance by s):
+    the visible part of a hand mostly hidden behind an object is off across the ray as well
+    (`stereo.filter_centres`, `stereo.OCCLUSION_LATERAL`).
     """
 
     def __init__(self, camera: StereoCamera, n_particles: int = 1500, pixel_sigma: float = 2.0,
@@ -95,7 +99,7 @@ class ParticleFilter3D:
                  confidence_scale: float = 0.05, proposal: str = "optimal",
                  seed: int | np.random.Generator | None = 0, score_power: float = 1.0,
                  measurement_cov: np.ndarray | None = None,
-                 robust_measurement: bool = False) -> None:
+                 robust_measurement: bool = False, occlusion_lateral: float = 0.0) -> None:
         self.camera = camera
         self.n = int(n_particles)
         self.pixel_sigma = float(pixel_sigma)
@@ -112,6 +116,9 @@ class ParticleFilter3D:
         self.measurement_cov = None if measurement_cov is None else np.asarray(
             measurement_cov, float).reshape(3, 3)
         self.robust_measurement = bool(robust_measurement)
+        if not float(occlusion_lateral) >= 0.0:
+            raise ValueError(f"occlusion_lateral must be >= 0, not {occlusion_lateral!r}")
+        self.occlusion_lateral = float(occlusion_lateral)
         self.velocity_tau = float(velocity_tau)
         self.coast_accel_sigma = float(coast_accel_sigma)
         self.coast_tau = float(coast_tau)
@@ -240,6 +247,8 @@ class ParticleFilter3D:
         Q[3:, 3:] = np.eye(3) * (dt * dt * q)
         if self._depth_scale > 1.0:
             ray = z / max(float(np.linalg.norm(z)), 1e-9)
+            # every axis x depth_scale ** occlusion_lateral, then the ray x depth_scale more
+            Rm = Rm * self._depth_scale ** self.occlusion_lateral
             Rm = Rm + (self._depth_scale - 1.0) * float(ray @ Rm @ ray) * np.outer(ray, ray)
         if self.robust_measurement and np.isfinite(self.student_nu):
             # distance of the measurement from the predicted cloud: a wild one counts less

@@ -1068,7 +1068,9 @@ class StereoHandTracker:
     only): bottle3 640 1.11/4.8/0.2, 320 1.38/6.1/7.6, bottle12 640 2.88/6.8/11.4, 320
     1.78/7.1/5.9, the rest within 0.03 cm. `demograsp demo` evaluation (all tracked
     frames, seed 0): bottle 2.19/15.1 -> 1.58/9.9, box 1.06/4.1 -> 0.86/2.2, book 1.30/5.0
-    -> 1.10/4.4 cm, 10/10 everywhere.
+    -> 1.10/4.4 cm, 10/10 everywhere. Since then the same factor to the power
+    `OCCLUSION_LATERAL` (0.5) scales the whole measurement covariance as well: the visible
+    part of a hand behind the bottle (its wrist) is off across the ray too.
     Measured and dropped, offline over 4 filter seeds (mean filtered RMSE of the 9
     recordings at 640 + demos): the Student-t inflation of the measurement
     (`robust_measurement`, 1.053 -> 1.050 held-out, 1.365 -> 1.386 calibration at scale 4,
@@ -2096,6 +2098,7 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
                    measurement_noise: str = "auto", noise_scale: float = 16.0,
                    score_reference: str = "absolute", score_window: int = 50,
                    depth_scale: np.ndarray | None = None,
+                   occlusion_lateral: float | None = None, smooth_across_reinit: bool = True,
                    **filter_kw) -> tuple[np.ndarray, np.ndarray, dict]:
     """Run the 3D particle filter over recorded per-view centres (offline).
 
@@ -2142,7 +2145,16 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     pixel model it helped (demo bottle 1.86 -> 1.66, bottle3 640 1.33 -> 1.19; box1 640
     1.10 -> 1.14), with the measured noise not (mean of 9 recordings 1.248 -> 1.257), so off.
     `depth_scale` (T,) >= 1 or None: each frame's measurement variance along the viewing ray
-    is multiplied by it (`occlusion_depth_scale`; `ParticleFilter3D.update`).
+    is multiplied by it (`occlusion_depth_scale`; `ParticleFilter3D.update`), and the whole
+    covariance by it to the power `occlusion_lateral` before (None: `OCCLUSION_LATERAL`).
+    `smooth_across_reinit`: the RTS pass runs across a frame where the filter restarted
+    itself (`FilterEstimate.reinit`: its cloud far from both views), not only across
+    tracker restarts (`restarts`, always cut). Why: the filter restarts after it coasted on a
+    hand hidden behind the bottle (the visible part drifting, one view lost); cut there, the
+    frames before kept the forward filter's drift (studio bottle55 640, frames 111-117:
+    5-9 cm, restart at 118); smoothed across, the later frames pull them back. Over 6 filter
+    seeds: bottle55 1.56 -> 1.28 cm, frames > 5 cm 3.8 -> 1.0; the other 9 development
+    bottles (seeds 50-59) and seeds 30-35 at both sizes have no such restart.
     Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used and the
     measurement covariance).
     """
@@ -2172,7 +2184,9 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
         both = ~ll & ~lr
         sc_l = relative_scores(sc_l, both, score_window)
         sc_r = relative_scores(sc_r, both, score_window)
-    kw = {"dt": 1.0 / float(fps), "score_power": float(score_power)}
+    kw = {"dt": 1.0 / float(fps), "score_power": float(score_power),
+          "occlusion_lateral": OCCLUSION_LATERAL if occlusion_lateral is None
+          else float(occlusion_lateral)}
     both = ~ll & ~lr
     if measurement_noise != "pixel" and both.sum() >= 10:
         pts = np.full((n, 3), np.nan)
@@ -2216,7 +2230,9 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     if smooth:
         ok = np.all(np.isfinite(means), axis=1)
         idx = np.flatnonzero(ok)
-        cuts = np.flatnonzero((np.diff(idx) > 1) | breaks[idx[1:]]) + 1 if idx.size else []
+        # the smoother runs across the filter's own restarts (not across the trackers')
+        cut = rs if smooth_across_reinit else (rs | breaks)
+        cuts = np.flatnonzero((np.diff(idx) > 1) | cut[idx[1:]]) + 1 if idx.size else []
         for seg in (np.split(idx, cuts) if idx.size else []):
             if len(seg) >= 2:
                 means[seg], covs[seg] = rts_smooth(means[seg], covs[seg], 1.0 / float(fps),
@@ -2264,6 +2280,13 @@ def _trailing_median(values: np.ndarray, valid: np.ndarray, window: int,
 
 OCCLUSION_RATIO = 0.6
 OCCLUSION_POWER = 4.0
+# the power of the depth scale that multiplies the measurement's whole covariance as well
+# (`filter_centres`, `ParticleFilter3D(occlusion_lateral=...)`): while the hand reaches behind
+# the bottle its visible part (the wrist, the arm) is off across the ray too. Chosen on the
+# development bottles (seeds 50-59, 640x480, shipped hints, 6 filter seeds): frames > 5 cm
+# 36.8 -> 29.8 (0.75: 29.5, 1: whole covariance only, 34.2), median 1.302 -> 1.305 cm; seeds
+# 30-35 at 640 0.946 -> 0.949 cm (3 filter seeds)
+OCCLUSION_LATERAL = 0.5
 
 
 def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = OCCLUSION_RATIO,
