@@ -2154,7 +2154,7 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     frames before kept the forward filter's drift (studio bottle55 640, frames 111-117:
     5-9 cm, restart at 118); smoothed across, the later frames pull them back. Over 6 filter
     seeds: bottle55 1.56 -> 1.28 cm, frames > 5 cm 3.8 -> 1.0; the other 9 development
-    bottles (seeds 50-59) and seeds 30-35 at both sizes have no such restart.
+    bottles (seeds 50-59) and seeds 30-35 at both sizes are unchanged, bit for bit.
     Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used and the
     measurement covariance).
     """
