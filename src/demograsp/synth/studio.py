@@ -326,7 +326,12 @@ HAND_CURL_EXTENT = 0.045
 # descriptors clipped (HAND_OFFSET_LINEAR_CLIP) 0.94 cm. Held out (bench_stereo --product-only
 # --more-seeds 20-25): 640 1.03 -> 0.88 cm median (0.91 without the clip), 320 1.38 -> 1.14;
 # but more frames > 5 cm on bottles, where the hand is mostly hidden (bottle24 3.7, bottle23
-# 2.3 at 640). HAND_PALM_OFFSET_LEFT is the unclipped fit's remainder (not re-measured with it).
+# 2.3 at 640). HAND_PALM_OFFSET_LEFT is the unclipped fit's remainder. Re-measured with the
+# clip (and the filter's occlusion term across the ray) on the same 54 recordings it is
+# (-0.0007, -0.0009, -0.0011) m (640: -0.0015, -0.0014, -0.0007; 320: 0.0000, -0.0005,
+# -0.0014), but applied to the development seeds 30-35 it was worse (640 0.949 -> 1.004 cm
+# median, 12 of 18 worse; 320 1.345 -> 1.356): the seeds' own biases are larger than that
+# change, so the value stays.
 HAND_OFFSET_LINEAR_FEATURES = ("axes", "sigmas", "height_quantiles", "median")
 HAND_OFFSET_LINEAR_WEIGHTS = (
     (-0.0220048, -0.0498815, 0.00845143),
