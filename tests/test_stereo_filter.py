@@ -361,6 +361,24 @@ def test_occlusion_depth_scale_flags_a_shrunk_segment():
     assert np.all(f[123:130] > 10.0)      # the run itself enters the median only slowly
 
 
+def _moved_by_jump(cam: StereoCamera, p: np.ndarray, q: np.ndarray, C: np.ndarray,
+                   scale: float, **kw) -> tuple[float, np.ndarray]:
+    """A filter settled at p (measured noise C) is shown the projections of q once, with
+    depth scale `scale`: (how far its estimate moved, mean of filter seeds 0-2; the three
+    estimates (3, 3))."""
+    tot, ests = 0.0, []
+    for seed in range(3):
+        pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=seed, measurement_cov=C, **kw)
+        before = _settled_at(pf, cam, p)
+        pf.predict()
+        qq = np.asarray(q, float)[None]
+        est = pf.update(cam.project(qq, "left")[0], cam.project(qq, "right")[0],
+                        depth_scale=scale)
+        tot += float(np.linalg.norm(est.p_left - before)) / 3
+        ests.append(est.p_left)
+    return tot, np.array(ests)
+
+
 def test_depth_scale_keeps_the_ray_and_lets_the_depth_coast(cam):
     """A measurement jumped along its viewing ray (as a half-hidden hand's visible centre
     does) moves a filter with a large depth scale far less, while a sideways jump still
@@ -375,16 +393,7 @@ def test_depth_scale_keeps_the_ray_and_lets_the_depth_coast(cam):
     for kind, jump in (("depth", ray * rng.uniform(0.04, 0.06)),
                        ("side", side * rng.uniform(0.01, 0.02))):
         for scale in (1.0, 400.0):
-            tot = 0.0
-            for seed in range(3):
-                pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=seed, measurement_cov=C)
-                before = _settled_at(pf, cam, p)
-                q = (p + jump)[None]
-                pf.predict()
-                est = pf.update(cam.project(q, "left")[0], cam.project(q, "right")[0],
-                                depth_scale=scale)
-                tot += float(np.linalg.norm(est.p_left - before)) / 3
-            moved[kind, scale] = tot
+            moved[kind, scale] = _moved_by_jump(cam, p, p + jump, C, scale)[0]
     assert moved["depth", 400.0] < 0.4 * moved["depth", 1.0], moved
     assert moved["side", 400.0] > 0.7 * moved["side", 1.0], moved
 
@@ -434,17 +443,8 @@ def test_occlusion_lateral_lets_a_hidden_hands_sideways_jump_coast_too(cam):
     moved = {}
     for lateral in (0.0, 0.5):
         for scale in (1.0, 400.0):
-            tot, ests = 0.0, []
-            for seed in range(3):
-                pf = ParticleFilter3D(cam, pixel_sigma=0.5, seed=seed, measurement_cov=C,
-                                      occlusion_lateral=lateral)
-                before = _settled_at(pf, cam, p)
-                pf.predict()
-                est = pf.update(cam.project(q, "left")[0], cam.project(q, "right")[0],
-                                depth_scale=scale)
-                tot += float(np.linalg.norm(est.p_left - before)) / 3
-                ests.append(est.p_left)
-            moved[lateral, scale] = (tot, np.array(ests))
+            moved[lateral, scale] = _moved_by_jump(cam, p, q[0], C, scale,
+                                                   occlusion_lateral=lateral)
     assert np.array_equal(moved[0.0, 1.0][1], moved[0.5, 1.0][1])
     assert moved[0.5, 400.0][0] < 0.7 * moved[0.0, 400.0][0], moved
     with pytest.raises(ValueError, match="occlusion_lateral"):
