@@ -248,6 +248,24 @@ def test_point_noise_estimate_recovers_the_covariance(reach, seed):
     assert np.allclose(estimate_point_noise(p, valid), np.eye(3) * 1e-6)   # too few: floor
 
 
+def test_point_noise_of_a_track_still_along_an_axis_is_the_floor_there():
+    """A track that does not move at all along one random axis (a still, noise-free synthetic
+    scene gives exactly repeated points) has no noise there: the floor, not a singular-matrix
+    error; the other axes keep their noise. Fresh noise and axis each run."""
+    rng = np.random.default_rng()
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    n = 200
+    p = rng.normal(0, 0.004, (n, 3))
+    p[:, 0] = 0.0                                       # still along q's first column
+    p = p @ q.T + rng.uniform(-0.3, 0.3, 3)
+    got = estimate_point_noise(p)
+    assert q[:, 0] @ got @ q[:, 0] == pytest.approx(1e-6, rel=1e-6)
+    for k in (1, 2):                                    # 4 mm noise: 6 C = 6 * 16e-6 / 6
+        assert 0.5 * 16e-6 < q[:, k] @ got @ q[:, k] < 2 * 16e-6
+    still = np.tile(rng.uniform(-0.3, 0.3, 3), (n, 1))
+    assert np.allclose(estimate_point_noise(still), np.eye(3) * 1e-6)
+
+
 def dense_like_pairs(cam, p, rng, C):
     """Both views projected from ONE noisy 3D point per frame (as dense pairing feeds the
     filter): the views' pixel errors are correlated and the disparity is precise."""

@@ -548,7 +548,10 @@ def estimate_point_noise(points: np.ndarray, valid: np.ndarray | None = None,
     mad = 1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
     C = np.diag(np.maximum(mad, 1e-12) ** 2)
     for _ in range(2):
-        m = np.einsum("ni,ij,nj->n", d2, np.linalg.inv(C), d2) < 11.34   # chi2(3), 99 %
+        # (1e-12 m)^2 on the diagonal, as for the first estimate: a track that does not move
+        # along some axis at all (a still, noise-free synthetic scene) has a singular C
+        Ci = np.linalg.inv(C + np.eye(3) * 1e-24)
+        m = np.einsum("ni,ij,nj->n", d2, Ci, d2) < 11.34   # chi2(3), 99 %
         if m.sum() < 10:
             break
         # the trimmed sample's covariance, corrected for the trimming (3D normal at 99 %)
