@@ -14,7 +14,8 @@ from demograsp.io import read_csv
 from demograsp.recording import RecordingWriter
 from demograsp.tracking.procedural import SKIN_BGR, grey_background
 from demograsp.tracking.stereo import (CSV_COLUMNS, HandTrack, StereoHandTracker,
-                                       epipolar_distance, estimate_offset, track_recording)
+                                       epipolar_distance, estimate_offset, static_sigma,
+                                       stuck_since, track_recording)
 from test_stereo_filter import load_mocap
 
 RADIUS = 0.045
@@ -254,20 +255,16 @@ def test_track_recording_csv_round_trip(scene, tmp_path):
     assert np.allclose(shifted.p_robot - tracks[False].p_robot, off)
 
 
-def test_a_static_drop_marks_its_frames_lost_and_the_smoother_bridges_them(scene, tmp_path,
-                                                                          monkeypatch):
-    """When `_check_static` drops the trackers (forced here at a random frame), the
-    `static_frames` frames before are marked lost in both views (no raw point), the next
-    start does not restart the filter, and the smoothed track crosses the gap near the
-    ball; with `static_drop=False` those frames stay tracked."""
-    out, truth = _ball_recording(scene, tmp_path / "rec", 50)
-    rng = np.random.default_rng()
-    fire = int(rng.integers(20, 40))
+BOX = ((-5.0, 5.0), (-5.0, 5.0), (-5.0, 5.0))     # the static check runs with a workspace
+
+
+def _force_static_drop(monkeypatch, fire: int) -> None:
+    """Make `_check_static` drop the trackers in the `fire`-th update() (start: 0)."""
     orig = StereoHandTracker._check_static
 
     def forced(self, left, right, st):
         self._calls = getattr(self, "_calls", 0) + 1
-        if self._calls == fire and self.started:    # update() of frame `fire` (start: 0)
+        if self._calls == fire and self.started:
             self.started = False
             self.left_tracker = self.right_tracker = None
             self.static_restarts += 1
@@ -275,9 +272,21 @@ def test_a_static_drop_marks_its_frames_lost_and_the_smoother_bridges_them(scene
         orig(self, left, right, st)
 
     monkeypatch.setattr(StereoHandTracker, "_check_static", forced)
-    box = ((-5.0, 5.0), (-5.0, 5.0), (-5.0, 5.0))     # the static check runs with a workspace
+
+
+def test_a_static_drop_marks_its_frames_lost_and_the_smoother_bridges_them(scene, tmp_path,
+                                                                          monkeypatch):
+    """When `_check_static` drops the trackers (forced here at a random frame), the
+    `static_frames` frames before are marked lost in both views (no raw point), the next
+    start does not restart the filter, and the smoothed track crosses the gap near the
+    ball; with `static_drop=False` those frames stay tracked. (Without `static_extend`: the
+    ball keeps moving, but slowly enough at places for the frames before to count as stuck.)"""
+    out, truth = _ball_recording(scene, tmp_path / "rec", 50)
+    rng = np.random.default_rng()
+    fire = int(rng.integers(20, 40))
+    _force_static_drop(monkeypatch, fire)
     tr = track_recording(out, progress=False, keep_states=False, static_frames=6,
-                         workspace=box)
+                         workspace=BOX, static_extend=False)
     gap = np.arange(fire - 5, fire + 1)
     assert tr.lost_left[gap].all() and tr.lost_right[gap].all()
     assert np.isnan(tr.p_raw_robot[gap]).all()
@@ -285,8 +294,75 @@ def test_a_static_drop_marks_its_frames_lost_and_the_smoother_bridges_them(scene
     err = np.linalg.norm(tr.p_robot - truth, axis=1)
     assert np.isfinite(err[gap]).all() and err[gap].max() < 0.03
     kept = track_recording(out, progress=False, keep_states=False, static_frames=6,
-                           workspace=box, static_drop=False)
+                           workspace=BOX, static_drop=False)
     assert not kept.lost_left[gap[:-1]].any()
+
+
+def test_stuck_since_goes_back_while_both_views_sat_still():
+    """Centres that jump about (>= 2 radii a frame) and then sit within half a radius of one
+    place: the run found starts where they settled, or `max_back` frames before `first`;
+    a NaN centre or a skipped frame stops it. Fresh random tracks each run."""
+    rng = np.random.default_rng()
+    for _ in range(20):
+        n, radius = int(rng.integers(30, 60)), float(rng.uniform(3, 12))
+        settle = int(rng.integers(5, n - 12))
+        last = n - 1
+        first = int(rng.integers(settle + 1, last - 2))
+        max_back = int(rng.integers(1, 12))
+        place = rng.uniform(50, 250, (2, 2))
+        walk = np.cumsum(rng.choice([-1, 1], (n, 2, 2)) * rng.uniform(2.2, 4, (n, 2, 2))
+                         * radius, axis=0) + place
+        c = np.where((np.arange(n) >= settle)[:, None, None],
+                     place + rng.uniform(-0.35, 0.35, (n, 2, 2)) * radius, walk)
+        # the frame before settling is at least 2 radii from the place in the left view
+        c[settle - 1, 0] = place[0] + radius * 2.5 * np.array([np.cos(t := rng.uniform(0, 6.3)),
+                                                               np.sin(t)])
+        cl, cr = c[:, 0], c[:, 1]
+        want = max(settle, first - max_back)
+        assert stuck_since(cl, cr, first, last, radius, max_back) == want
+        assert stuck_since(cl, cr, first, last, radius, 0) == first
+        if want < first:
+            k = int(rng.integers(want, first))
+            nan_r = cr.copy()
+            nan_r[k] = np.nan
+            assert stuck_since(cl, nan_r, first, last, radius, max_back) == k + 1
+            skip = np.zeros(n, bool)
+            skip[k] = True
+            assert stuck_since(cl, cr, first, last, radius, max_back, skip) == k + 1
+
+
+def test_a_static_drop_also_drops_the_frames_the_track_already_sat_there(tmp_path,
+                                                                          monkeypatch):
+    """The ball moves 8 px a frame (more than `static_sigma`, 6 px at 320x240) and then stands
+    still; the trackers are dropped (forced) 10 frames later, 6 counted by the detector. The
+    frames since it stopped are marked lost as well (`static_extend`), those 2 frames before
+    are not; without `static_extend` only the 6 counted frames are (the 2D tracking is the
+    same)."""
+    rng = np.random.default_rng()
+    size = (320, 240)
+    cam = StereoCamera.ideal(size, 60.0, 0.10)
+    bg = grey_background(size[1], size[0], rng)
+    assert static_sigma((size[1], size[0])) == 6.0
+    n, hold = 40, int(rng.integers(16, 24))
+    step = 8.0 / cam.K1[0, 0]                                    # 8 px a frame at 1 m
+    x = step * (np.minimum(np.arange(n), hold) - hold / 2) + rng.uniform(-0.02, 0.02)  # in view
+    path = np.c_[x, np.full(n, rng.uniform(-0.02, 0.02)), np.ones(n)]
+    robot_T_left = make_transform(np.eye(3), [0.0, 0.0, 0.0])
+    with RecordingWriter(tmp_path / "rec", cam, 25.0, robot_T_left, video="png") as w:
+        for p in path:
+            w.add(render_ball(cam, p, "left", bg, rng), render_ball(cam, p, "right", bg, rng))
+    fire = hold + 10
+    _force_static_drop(monkeypatch, fire)
+    kw = dict(progress=False, keep_states=False, static_frames=6, workspace=BOX)
+    tr = track_recording(tmp_path / "rec", **kw)
+    # (a frame of tracker lag or overshoot where the ball stops is allowed either side)
+    assert tr.lost_left[hold + 1:fire + 1].all() and tr.lost_right[hold + 1:fire + 1].all()
+    assert np.isnan(tr.p_raw_robot[hold + 1:fire + 1]).all()
+    assert not tr.lost_left[hold - 2] and not tr.lost_right[hold - 2]
+    plain = track_recording(tmp_path / "rec", static_extend=False, **kw)
+    assert plain.lost_left[fire - 5:fire + 1].all()
+    assert plain.lost_left[hold + 1:fire - 5].sum() <= 1
+    np.testing.assert_allclose(plain.centers_left, tr.centers_left)  # same 2D tracking
 
 
 def _state_at(center, cov, shape):

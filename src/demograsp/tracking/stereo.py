@@ -1672,7 +1672,7 @@ class StereoHandTracker:
             if len(q) < q.maxlen or ts is None:
                 continue
             H, W = g.shape
-            sig = max(2.0, 0.025 * min(H, W))
+            sig = static_sigma(g.shape)
             moving = (cv2.absdiff(g, q[0]) > 12).astype(np.float32)
             dens = cv2.GaussianBlur(moving, (0, 0), sig)
             iy, ix = np.unravel_index(int(np.argmax(dens)), dens.shape)
@@ -2289,6 +2289,39 @@ OCCLUSION_POWER = 4.0
 OCCLUSION_LATERAL = 0.5
 
 
+def static_sigma(shape: tuple[int, ...]) -> float:
+    """The static-track detector's scale in px for an image of `shape` (H, W, ...): its motion
+    blur sigma (2.5 % of the shorter side), which also sets how far is "far" from the track."""
+    return max(2.0, 0.025 * min(int(shape[0]), int(shape[1])))
+
+
+def stuck_since(centers_left: np.ndarray, centers_right: np.ndarray, first: int, last: int,
+                radius: float, max_back: int, skip: np.ndarray | None = None) -> int:
+    """The first frame of the run of frames ending at `last` in which both views' tracked
+    centres stayed within `radius` px of where they sat in frames `first`..`last` (the frames
+    the static detector counted), looking back at most `max_back` frames before `first`
+    (fewer where a centre is NaN or `skip` is set: frames already lost in both views).
+
+    Why: the detector counts a frame only while the hand moves far from the track, so the
+    frames in which the track had already settled on the still thing, with the hand still
+    near it, were not counted and stayed tracked: studio bottle50 640, frames 75-79, both
+    trackers on the bottle's cap (the filtered point 5.6-6.4 cm from the palm), 1-11 px from
+    where they sat when dropped at frame 87 (radius 12 px at 640x480)."""
+    cl = np.asarray(centers_left, float)
+    cr = np.asarray(centers_right, float)
+    a = int(first)
+    ml, mr = np.nanmean(cl[a:last + 1], axis=0), np.nanmean(cr[a:last + 1], axis=0)
+    if not (np.all(np.isfinite(ml)) and np.all(np.isfinite(mr))):
+        return a
+    k = a - 1
+    while k >= 0 and a - k <= max_back and not (skip is not None and skip[k]):
+        dl, dr = np.hypot(*(cl[k] - ml)), np.hypot(*(cr[k] - mr))
+        if not (dl < radius and dr < radius):       # NaN fails too
+            break
+        k -= 1
+    return k + 1
+
+
 def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = OCCLUSION_RATIO,
                           power: float = OCCLUSION_POWER, window: int = 50) -> np.ndarray:
     """Per-frame factor (>= 1) on the measurement's depth variance from the dense point count.
@@ -2347,7 +2380,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                     init: str = "skin", workspace: tuple | str | None = "auto",
                     palm_offset: np.ndarray | str | None = "auto", back_frames: int = 75,
                     static_drop: bool = True, static_bridge: bool = True,
-                    **kw) -> HandTrack:
+                    static_extend: bool = True, **kw) -> HandTrack:
     """Track the hand through a recording folder (Recording.open) -> HandTrack.
 
     Both views are tracked first (two EM-shift trackers, skin initialisation with the epipolar
@@ -2384,6 +2417,14 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
     the filter coasts on the stuck track's velocity); on the frames both views
     now track (12 fewer) 4.28 -> 1.93 cm, 17 -> 6 frames > 5 cm; the other 26 studio
     recordings have no static restart and are unchanged (filter seed 0).
+    `static_extend`: the frames before those, back to where both views' tracked centres
+    settled within `static_sigma` px of where they were dropped (at most `static_frames`
+    more; `stuck_since`), are marked lost too. Studio bottle50 640 (both trackers on the
+    cap from frame 75, dropped at 87), 6 filter seeds: on the frames both views track 2.04
+    -> 1.91 cm, 16.0 -> 11.2 frames > 5 cm; on all frames (the filter's estimate, lost ones
+    included) 2.29 -> 2.18 cm, 24.3 -> 18.2 frames > 5 cm. It was the only static drop in
+    the 82 studio recordings tracked (development and held-out seeds, both sizes); the
+    others are unchanged.
     Other keywords go to `StereoHandTracker`; they win over the recording's hints, and a
     hand-model fit the hints ask for (`palm_fit_weight`) is dropped when the keywords choose a
     pairing or hand point without the dense segment cloud. The filter is fed `left_measured` /
@@ -2500,8 +2541,12 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
             record(i, st)
         if dropped:
             # the track sat on something still for the last static_frames frames (this one
-            # included): their points are not the hand's
+            # included): their points are not the hand's; nor are those of the frames
+            # before, in which it already sat there (`stuck_since`)
             a = max(0, i - tracker.static_frames + 1)
+            if static_extend:
+                a = stuck_since(cl, cr, a, i, static_sigma(left.shape),
+                                tracker.static_frames, lost_l & lost_r)
             lost_l[a:i + 1] = lost_r[a:i + 1] = True
             Praw[a:i + 1] = np.nan
             bridge, dropped_at = static_bridge, i
