@@ -467,6 +467,8 @@ def test_occlusion_lateral_lets_a_hidden_hands_sideways_jump_coast_too(cam):
     assert moved[0.5, 400.0][0] < 0.7 * moved[0.0, 400.0][0], moved
     with pytest.raises(ValueError, match="occlusion_lateral"):
         ParticleFilter3D(cam, occlusion_lateral=-1.0)
+    with pytest.raises(ValueError, match="n_particles"):
+        ParticleFilter3D(cam, n_particles=0)
 
 
 # --------------------------------------------------------------------------- segment hand point

@@ -102,6 +102,8 @@ class ParticleFilter3D:
                  robust_measurement: bool = False, occlusion_lateral: float = 0.0) -> None:
         self.camera = camera
         self.n = int(n_particles)
+        if self.n < 1:
+            raise ValueError(f"n_particles must be >= 1, not {n_particles!r}")
         self.pixel_sigma = float(pixel_sigma)
         self.accel_sigma = float(accel_sigma)
         self.dt = float(dt)

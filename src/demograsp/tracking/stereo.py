@@ -2090,6 +2090,15 @@ def estimate_offset(track: HandTrack, truth_xyz: np.ndarray, valid: np.ndarray |
     return np.median(d[ok], axis=0)
 
 
+# particles of the offline filter (`filter_centres`; the live tracker keeps the filter's own
+# 1500). Why: the smoothed track's Monte Carlo noise. Seeds 30-35 at 640, book30, rest frames:
+# the spread between filter seeds 0.11 cm with 1500, 0.036 with 10000. The 46 development
+# recordings (3 filter seeds), 1500 -> 4000, median filtered RMSE: seeds 30-35 at 640 0.949 ->
+# 0.938 cm (10 better, 4 worse), at 320 1.345 -> 1.342 (11 / 5), bottles 50-59 1.293 -> 1.275
+# (7 / 2); frames > 5 cm 25.3 -> 23.6. Cost: 1.1 -> 2.3 ms a frame offline (bottle50 640).
+OFFLINE_PARTICLES = 4000
+
+
 def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right: np.ndarray,
                    scores_left: np.ndarray, scores_right: np.ndarray, lost_left: np.ndarray,
                    lost_right: np.ndarray, fps: float, robot_T_left: np.ndarray | None = None,
@@ -2099,6 +2108,7 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
                    score_reference: str = "absolute", score_window: int = 50,
                    depth_scale: np.ndarray | None = None,
                    occlusion_lateral: float | None = None, smooth_across_reinit: bool = True,
+                   n_particles: int = OFFLINE_PARTICLES,
                    **filter_kw) -> tuple[np.ndarray, np.ndarray, dict]:
     """Run the 3D particle filter over recorded per-view centres (offline).
 
@@ -2155,6 +2165,8 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
     5-9 cm, restart at 118); smoothed across, the later frames pull them back. Over 6 filter
     seeds: bottle55 1.56 -> 1.28 cm, frames > 5 cm 3.8 -> 1.0; the other 9 development
     bottles (seeds 50-59) and seeds 30-35 at both sizes are unchanged, bit for bit.
+    `n_particles`: the filter's particles (`OFFLINE_PARTICLES`, more than the live tracker's:
+    offline, time matters less than the smoothed track's Monte Carlo noise).
     Returns (p_robot (T, 3), confidence (T,), info dict with the pixel sigma used and the
     measurement covariance).
     """
@@ -2185,6 +2197,7 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
         sc_l = relative_scores(sc_l, both, score_window)
         sc_r = relative_scores(sc_r, both, score_window)
     kw = {"dt": 1.0 / float(fps), "score_power": float(score_power),
+          "n_particles": int(n_particles),
           "occlusion_lateral": OCCLUSION_LATERAL if occlusion_lateral is None
           else float(occlusion_lateral)}
     both = ~ll & ~lr
