@@ -2181,7 +2181,7 @@ def filter_centres(camera: StereoCamera, centers_left: np.ndarray, centers_right
         sig_l = estimate_pixel_noise(cl, both)
         sig_r = estimate_pixel_noise(cr, both)
         sigma = float(np.sqrt(0.5 * (sig_l ** 2 + sig_r ** 2)))
-        sigma = max(sigma, 0.5)      # sharper likelihoods starve 1500 particles
+        sigma = max(sigma, 0.5)      # sharper likelihoods starved the particles (1500)
     else:
         sigma = float(pixel_sigma)
     if measurement_noise not in ("auto", "pixel", "measured"):
