@@ -550,9 +550,16 @@ def estimate_point_noise(points: np.ndarray, valid: np.ndarray | None = None,
     mad = 1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
     C = np.diag(np.maximum(mad, 1e-12) ** 2)
     for _ in range(2):
-        # (1e-12 m)^2 on the diagonal, as for the first estimate: a track that does not move
-        # along some axis at all (a still, noise-free synthetic scene) has a singular C
-        Ci = np.linalg.inv(C + np.eye(3) * 1e-24)
+        s = np.linalg.svd(C, compute_uv=False)
+        if s[-1] > 1e-12 * s[0]:
+            Ci = np.linalg.inv(C)
+        else:
+            # a track that does not move along some axis at all (a still, noise-free synthetic
+            # scene) has a singular C: its eigenvalues kept at 1e-12 of the largest at least,
+            # and at (1e-12 m)^2 as for the first estimate
+            ev, V = np.linalg.eigh(0.5 * (C + C.T))
+            ev = np.maximum(ev, max(1e-12 * float(ev.max()), 1e-24))
+            Ci = (V / ev) @ V.T
         m = np.einsum("ni,ij,nj->n", d2, Ci, d2) < 11.34   # chi2(3), 99 %
         if m.sum() < 10:
             break
