@@ -557,14 +557,18 @@ def estimate_point_noise(points: np.ndarray, valid: np.ndarray | None = None,
             # a track that does not move along some axis at all (a still, noise-free synthetic
             # scene) has a singular C: its eigenvalues kept at 1e-12 of the largest at least,
             # and at (1e-12 m)^2 as for the first estimate
-            ev, V = np.linalg.eigh(0.5 * (C + C.T))
-            ev = np.maximum(ev, max(1e-12 * float(ev.max()), 1e-24))
+            ev, V = _eig_floored(C, max(1e-12 * float(s[0]), 1e-24))
             Ci = (V / ev) @ V.T
         m = np.einsum("ni,ij,nj->n", d2, Ci, d2) < 11.34   # chi2(3), 99 %
         if m.sum() < 10:
             break
         # the trimmed sample's covariance, corrected for the trimming (3D normal at 99 %)
         C = np.cov(d2[m].T, bias=True) / 0.9647
-    C = C / 6.0
+    evals, evecs = _eig_floored(C / 6.0, floor ** 2)
+    return (evecs * evals) @ evecs.T
+
+
+def _eig_floored(C: np.ndarray, low: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (each at least `low`) and eigenvectors of the symmetric part of `C`."""
     evals, evecs = np.linalg.eigh(0.5 * (C + C.T))
-    return (evecs * np.maximum(evals, floor ** 2)) @ evecs.T
+    return np.maximum(evals, low), evecs

@@ -2323,9 +2323,11 @@ def stuck_since(centers_left: np.ndarray, centers_right: np.ndarray, first: int,
     cl = np.asarray(centers_left, float)
     cr = np.asarray(centers_right, float)
     a = int(first)
-    ml, mr = np.nanmean(cl[a:last + 1], axis=0), np.nanmean(cr[a:last + 1], axis=0)
-    if not (np.all(np.isfinite(ml)) and np.all(np.isfinite(mr))):
+    seen = np.all(np.isfinite(cl[a:last + 1]), axis=1) & np.all(np.isfinite(cr[a:last + 1]),
+                                                                 axis=1)
+    if not seen.any():
         return a
+    ml, mr = cl[a:last + 1][seen].mean(axis=0), cr[a:last + 1][seen].mean(axis=0)
     k = a - 1
     while k >= 0 and a - k <= max_back and not (skip is not None and skip[k]):
         dl, dr = np.hypot(*(cl[k] - ml)), np.hypot(*(cr[k] - mr))
