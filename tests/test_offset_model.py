@@ -9,32 +9,42 @@ from demograsp.tracking.stereo import CLOUD_DESCRIPTORS, linear_offset_model
 FEATURES = ["axes", "sigmas", "height_quantiles", "median"]
 
 
-def _data(rng, n, W, b, noise=0.002):
+def _descriptors(rng, k):
+    """One random descriptor distribution: each column's spread and centre."""
+    return rng.uniform(0.005, 0.05, k), rng.normal(0, 0.05, k)
+
+
+def _data(rng, n, W, b, noise=0.002, dist=None):
+    """n frames from `dist` (a fresh one when None): descriptors X, offsets X W + b + noise."""
     k = W.shape[0]
-    X = rng.normal(0, 1, (n, k)) * rng.uniform(0.005, 0.05, k) + rng.normal(0, 0.05, k)
+    scale, centre = _descriptors(rng, k) if dist is None else dist
+    X = rng.normal(0, 1, (n, k)) * scale + centre
     return X, X @ W + b + rng.normal(0, noise, (n, 3))
 
 
 def test_fit_recovers_a_linear_offset_despite_frames_tracked_on_the_wrong_thing():
     """Y = X W + b + mm noise, with 10 % of the frames off by 5-15 cm (a track on the table):
-    the fitted model predicts fresh clean frames to within a few mm, much closer than plain
-    least squares over the same frames, and the bad frames are the ones downweighted."""
+    the fitted model predicts fresh clean frames of the same descriptor distribution to within
+    2 mm, much closer than plain least squares over the same frames, and the bad frames are the
+    ones downweighted. (Test frames from a fresh distribution made it an extrapolation test
+    that failed 3 % of runs; over 3000 seeds the RMS is now at most 0.64 mm, the ratio 0.21.)"""
     rng = np.random.default_rng()
     k = sum(CLOUD_DESCRIPTORS[f] for f in FEATURES)
     W = rng.normal(0, 0.3, (k, 3))
     b = rng.normal(0, 0.01, 3)
-    X, Y = _data(rng, 1500, W, b)
+    dist = _descriptors(rng, k)
+    X, Y = _data(rng, 1500, W, b, dist=dist)
     bad = rng.random(len(X)) < 0.1
     d = rng.normal(0, 1, (bad.sum(), 3))
     Y[bad] += d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.05, 0.15, (bad.sum(), 1))
     model, stats = fit_linear_offset(X, Y, FEATURES, alpha=1.0)
     assert model["features"] == FEATURES and np.shape(model["weights"]) == (k, 3)
-    Xt, Yt = _data(rng, 500, W, b, noise=0.0)
+    Xt, Yt = _data(rng, 500, W, b, noise=0.0, dist=dist)
     err = np.linalg.norm(Xt @ np.asarray(model["weights"]) + model["bias"] - Yt, axis=1)
     A = np.c_[X, np.ones(len(X))]
     coef = np.linalg.lstsq(A, Y, rcond=None)[0]
     err_ls = np.linalg.norm(np.c_[Xt, np.ones(len(Xt))] @ coef - Yt, axis=1)
-    assert np.sqrt(np.mean(err ** 2)) < 0.004
+    assert np.sqrt(np.mean(err ** 2)) < 0.002
     assert np.sqrt(np.mean(err ** 2)) < 0.5 * np.sqrt(np.mean(err_ls ** 2))
     assert stats["frames"] == len(X) and stats["downweighted"] >= 0.09
     assert stats["rms_after_cm"] < stats["rms_before_cm"]
