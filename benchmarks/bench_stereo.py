@@ -556,6 +556,9 @@ def bench_throughput(root: Path, quick: bool) -> dict:
                        {**hint_tracker_kwargs(product_hints((640, 480))), "palm_fit_every": 2}),
                       ("  + fit every 3rd frame (shipped 640)",
                        hint_tracker_kwargs(product_hints((640, 480)))),
+                      ("  the same, linear offset only (no kNN)",
+                       {k: v for k, v in hint_tracker_kwargs(product_hints((640, 480))).items()
+                        if k != "hand_offset_knn"}),
                       ("  the same, no score-drop rescue", dict(correspondence="dense",
                                                                rescue=False)),
                       ("2 trackers, raw triangulation", dict(filter=False))):

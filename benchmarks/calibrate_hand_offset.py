@@ -6,20 +6,23 @@ shape, `HAND_OFFSET_LINEAR_*`, and a constant left-frame remainder, `HAND_PALM_O
 must be re-measured when the tracker, the pairing or the studio's hand changes. This script
 does the last two steps from scratch:
 
-1. tracks each calibration recording with the studio's shipped hints (skin initialisation,
-   `bench_stereo.product_hints`) and records, per frame, the segment centre, the hand-built
-   offset the tracker applied before the linear correction and the cloud's `cloud_descriptors`;
+1. tracks each calibration recording with the studio's shipped hints less the kNN correction
+   (skin initialisation, `bench_stereo.product_hints`) and records, per frame, the segment
+   centre, the hand-built offset the tracker applied before the learned correction and the
+   cloud's `cloud_descriptors` (every group);
 2. fits the linear correction (`tracking.offset_model.fit_linear_offset`: ridge on the
    standardised descriptors, Huber-reweighted) of truth - centre - hand-built offset (robot
-   frame);
-3. tracks again with the new correction, filters (`filter_centres`) and takes the median of
+   frame), and with `--knn` the kNN correction of the same targets (`offset_model.KnnOffset`,
+   every group: the studio's `demograsp/data/hand_offset_knn.npz` is this file);
+3. tracks again with the new corrections, filters (`filter_centres`) and takes the median of
    truth - filtered output (left frame) where both views track: the constant remainder.
 
 It prints both and writes them as JSON (`--out`), in the recording.json hints' format
-(`palm_offset_linear`, `palm_offset_left`). Nothing here is evaluated on the recordings it is
-fitted on; use `bench_stereo.py --hints FILE` on other seeds for that.
+(`palm_offset_linear`, `palm_offset_left`, `palm_offset_knn`). Nothing here is evaluated on
+the recordings it is fitted on; use `bench_stereo.py --hints FILE` on other seeds for that.
 
-    python benchmarks/calibrate_hand_offset.py --out /tmp/hand_offset.json
+    python benchmarks/calibrate_hand_offset.py --knn /tmp/hand_offset_knn.npz \
+        --out /tmp/hand_offset.json
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from bench_stereo import STUDIO_CALIB, product_hints, studio_recordings  # noqa: E402
 
-from demograsp.tracking.offset_model import fit_linear_offset  # noqa: E402
+from demograsp.tracking.offset_model import KnnOffset, fit_linear_offset  # noqa: E402
 
 CACHE = Path(os.environ.get("DEMOGRASP_BENCH_CACHE", "/tmp/demograsp_bench_stereo"))
 
@@ -102,6 +105,17 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
             "x": np.array([rows[i][2] for i in idx])}
 
 
+def group_columns(groups: list[str], wanted: list[str]) -> list[int]:
+    """The columns of the `wanted` descriptor groups in descriptors of `groups` (in order)."""
+    from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
+
+    start, at = 0, {}
+    for g in groups:
+        at[g] = range(start, start + CLOUD_DESCRIPTORS[g])
+        start += CLOUD_DESCRIPTORS[g]
+    return [c for g in wanted for c in at[g]]
+
+
 def remainder(paths: list, hints: dict) -> np.ndarray:
     """Median truth - filtered output (left frame, m) over the recordings, where both views
     track, tracked with `hints` (its palm_offset_left taken out again)."""
@@ -140,6 +154,11 @@ def main(argv: list[str] | None = None) -> int:
                          "fraction q (e.g. 0.005); the tracker clips descriptors into it")
     ap.add_argument("--save-frames", type=Path,
                     help="save the captured descriptors and targets here (.npz)")
+    ap.add_argument("--knn", type=Path,
+                    help="also fit the kNN correction (every descriptor group; "
+                         "offset_model.KnnOffset) and write it here (.npz): the hints' "
+                         "palm_offset_knn")
+    ap.add_argument("--k", type=int, default=10, help="neighbours of the kNN correction")
     ap.add_argument("--out", type=Path, help="write the hints (JSON) here")
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.seeds)
@@ -166,12 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     recs = []
     for w in widths:
         recs += studio_recordings(CACHE, False, specs, sizes=((w, w * 3 // 4),))
+    if args.k < 1:
+        raise SystemExit(f"--k must be >= 1, not {args.k}")
     X, Y, t0 = [], [], time.perf_counter()
     feats = (args.features.split(",") if args.features
              else product_hints((640, 480))["palm_offset_linear"]["features"])
+    groups = list(CLOUD_DESCRIPTORS)           # every group: the kNN's; the linear takes its own
     for name, path, size in recs:
         h = product_hints(size)
-        cap = capture(path, h, feats)
+        h.pop("palm_offset_knn", None)     # frames as the linear correction alone tracks them
+        cap = capture(path, h, groups)
         rec = Recording.open(path)
         f = rec.truth().frames
         truth_l = np.c_[f["xl"], f["yl"], f["zl"]][cap["frame"]]
@@ -181,25 +204,37 @@ def main(argv: list[str] | None = None) -> int:
         Y.append(resid @ T[:3, :3].T)                  # robot frame
         print(f"{name:<18} {len(cap['frame']):4d} frames  ({time.perf_counter() - t0:.0f} s)",
               flush=True)
+    X_all, Y_all = np.concatenate(X), np.concatenate(Y)
     if args.save_frames:
         tmp = args.save_frames.with_name(args.save_frames.name + ".tmp")
         with open(tmp, "wb") as fh:
-            np.savez(fh, X=np.concatenate(X), Y=np.concatenate(Y), features=np.array(feats))
+            np.savez(fh, X=X_all, Y=Y_all, features=np.array(groups))
         tmp.replace(args.save_frames)
-    model, stats = fit_linear_offset(np.concatenate(X), np.concatenate(Y), feats, args.alpha,
-                                     clip=args.clip)
+    model, stats = fit_linear_offset(X_all[:, group_columns(groups, feats)], Y_all, feats,
+                                     args.alpha, clip=args.clip)
+    knn = None
+    if args.knn:
+        knn = KnnOffset(args.k).fit(X_all, Y_all, groups)
+        knn.save(args.knn)
+        print(f"kNN correction: {len(knn.Y_)} frames, k {knn.k}, gate distance "
+              f"{knn.max_distance_:.2f}; wrote {args.knn}")
     print(f"linear correction: {stats['frames']} frames, residual {stats['rms_before_cm']:.2f} "
           f"-> {stats['rms_after_cm']:.2f} cm RMS, {100 * stats['downweighted']:.0f} % "
           "downweighted")
     left = []
     for size in sorted({s for _n, _p, s in recs}):
         h = {**product_hints(size), "palm_offset_linear": model}
+        h.pop("palm_offset_knn", None)
+        if knn is not None:
+            h["palm_offset_knn"] = knn
         left.append(remainder([p for _n, p, s in recs if s == size], h))
     rem = np.mean(left, axis=0)
     print("palm_offset_left (m):", np.round(rem, 4).tolist())
     out = {"palm_offset_linear": model, "palm_offset_left": np.round(rem, 4).tolist(),
            "calibration": {"recordings": [n for n, _p, _s in recs], "alpha": args.alpha,
                            **stats}}
+    if args.knn:
+        out["palm_offset_knn"] = str(args.knn.resolve())
     if args.out:
         tmp = args.out.with_suffix(args.out.suffix + ".tmp")
         tmp.write_text(json.dumps(out, indent=1))

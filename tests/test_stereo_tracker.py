@@ -1032,3 +1032,64 @@ def test_palm_fit_on_a_pair_that_is_not_rectified_is_refused(scene, tmp_path):
     with pytest.raises(RecordingError, match="not rectified") as e:
         track_recording(out, progress=False)
     assert "calibration.yaml" in str(e.value)
+
+
+def test_knn_offset_replaces_the_linear_one_within_its_gate_and_not_beyond():
+    """`hand_offset_knn`: for a cloud like the calibration clouds (fresh random sigmas near
+    theirs) the correction is the kNN's (here the calibration frames' common target, robot
+    frame, turned into the left frame) in place of the linear one; for a cloud unlike any
+    (sigmas three times as large) the linear one is kept."""
+    from demograsp.tracking.offset_model import KnnOffset
+    rng = np.random.default_rng()
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    T = _random_robot_T_left(rng)
+    kw = dict(hand_offset=(-0.0376, 0.0011, 0.0123), hand_curl_up=-2.0)
+    s0 = np.array([0.012, 0.025, 0.045])                 # ascending, as the descriptor is
+    X = s0 * (1 + rng.normal(0, 0.05, (300, 3)))
+    target = rng.normal(0, 0.02, 3)
+    knn = KnnOffset(k=10).fit(X, np.tile(target, (300, 1)), ["sigmas"])
+    W, bias = rng.normal(0, 0.2, (3, 3)), rng.normal(0, 0.01, 3)
+    linear = {"features": ["sigmas"], "weights": W.tolist(), "bias": bias.tolist()}
+    plain = StereoHandTracker(cam, T, **kw)
+    both = StereoHandTracker(cam, T, hand_offset_linear=linear, hand_offset_knn=knn, **kw)
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.8, 1.2)])
+    for factor, want_knn in ((1.0, True), (3.0, False)):
+        s = s0[::-1] * factor * (1 + rng.normal(0, 0.02, 3))
+        cov = _random_cloud_cov(rng, s)
+        a = plain._palm_offset(p, cov, tracking=False)
+        b = both._palm_offset(p, cov, tracking=False)
+        want = T[:3, :3].T @ (target if want_knn else np.sort(s) @ W + bias)
+        np.testing.assert_allclose(b - a, want, atol=1e-12)
+
+
+def test_knn_offset_hints_resolve_beside_the_recording_and_bad_ones_are_refused(tmp_path):
+    """palm_offset_knn: a relative path is the recording folder's, "package:NAME" one shipped
+    with demograsp (the studio hand's: every descriptor group); a missing or broken file is
+    refused naming it."""
+    from demograsp.errors import RecordingError
+    from demograsp.tracking.offset_model import KnnOffset
+    from demograsp.tracking.stereo import (CLOUD_DESCRIPTORS, hint_tracker_kwargs,
+                                           knn_offset_model, tracking_hints)
+    rng = np.random.default_rng()
+    KnnOffset(k=3).fit(rng.normal(0, 1, (50, 3)), rng.normal(0, 0.01, (50, 3)),
+                       ["sigmas"]).save(tmp_path / "hand.npz")
+    h = tracking_hints({"tracking": {"palm_offset_knn": "hand.npz"}}, tmp_path / "recording.json")
+    tr = StereoHandTracker(StereoCamera.ideal((320, 240), 60.0, 0.1), **hint_tracker_kwargs(h))
+    assert tr.hand_offset_knn.features_ == ["sigmas"] and tr.hand_offset_knn.k == 3
+    studio = knn_offset_model("package:hand_offset_knn.npz")
+    assert studio.features_ == list(CLOUD_DESCRIPTORS) and len(studio.Y_) > 10000
+    with pytest.raises(RecordingError, match="no model file"):
+        tracking_hints({"tracking": {"palm_offset_knn": "other.npz"}}, tmp_path / "recording.json")
+    with pytest.raises(RecordingError, match="palm_offset_knn must be"):
+        tracking_hints({"tracking": {"palm_offset_knn": 3}}, tmp_path / "recording.json")
+    (tmp_path / "broken.npz").write_bytes(b"\x00" * 10)
+    with pytest.raises(ValueError, match="broken.npz"):
+        knn_offset_model(str(tmp_path / "broken.npz"))
+    with pytest.raises(RecordingError, match="broken.npz"):
+        tracking_hints({"tracking": {"palm_offset_knn": "broken.npz"}},
+                       tmp_path / "recording.json")
+    with pytest.raises(RecordingError, match="demograsp/data"):
+        tracking_hints({"tracking": {"palm_offset_knn": "package:nothing.npz"}},
+                       tmp_path / "recording.json")
+    with pytest.raises(ValueError, match="demograsp/data"):
+        knn_offset_model("package:../x.npz")

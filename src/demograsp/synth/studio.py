@@ -374,6 +374,13 @@ HAND_OFFSET_LINEAR_CLIP = (
     (-0.00556237, 0.00493068),
     (-0.00125354, 0.0102874),
 )
+# The kNN correction (`tracking.offset_model.KnnOffset`, hints palm_offset_knn), taken in place
+# of the linear one where the cloud is within its gate: the same calibration frames (the
+# linear correction's recordings, both sizes, tracked with the linear correction alone),
+# every descriptor group, k = 10; the file is `benchmarks/calibrate_hand_offset.py --clip 0.02
+# --knn`'s. Chosen on the development recordings (`StereoHandTracker` hand_offset_knn has
+# the numbers).
+HAND_OFFSET_KNN = "package:hand_offset_knn.npz"
 # The hand-model fit (`tracking.handfit`; hints palm_fit_weight, palm_fit_every) on recordings
 # at least this wide. Chosen on the development seeds 30-35 at 640x480 (18 recordings): 1.59 ->
 # 1.45 cm median, every 2nd frame as well as every frame (1.448 / 1.447 cm), at ~60 against
@@ -404,7 +411,8 @@ def studio_tracking_hints(size: tuple[int, int] | None = None) -> dict:
             "palm_offset_linear": {"features": list(HAND_OFFSET_LINEAR_FEATURES),
                                    "weights": [list(r) for r in HAND_OFFSET_LINEAR_WEIGHTS],
                                    "bias": list(HAND_OFFSET_LINEAR_BIAS),
-                                   "clip": [list(r) for r in HAND_OFFSET_LINEAR_CLIP]}}
+                                   "clip": [list(r) for r in HAND_OFFSET_LINEAR_CLIP]},
+            "palm_offset_knn": HAND_OFFSET_KNN}
 
 
 def render_recording(out: str | Path, *, object: str = "box", demos: int = 3, seed: int = 0,

@@ -10,6 +10,8 @@ calibrate_hand_offset.py` collects them): ridge regression on standardised descr
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 
@@ -73,3 +75,129 @@ def fit_linear_offset(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[
         out["clip"] = [[float(a), float(c)] for a, c in q]
     return out, {"frames": int(len(X)), "rms_before_cm": float(100 * before),
                  "rms_after_cm": float(100 * after), "downweighted": float(np.mean(w < 1.0))}
+
+
+class KnnOffset:
+    """The palm-offset correction as the mean of the k calibration frames whose segment clouds
+    look most alike (`cloud_descriptors`, all groups, standardised): scikit-learn style
+    `fit` / `predict`, saved as an .npz of the calibration frames.
+
+    Why: what the hand-built offset misses is not linear in the cloud's shape (a hand opening
+    to let go of the bottle, fingers towards the camera, needs 5 cm more depth than a closed
+    one of similar spread). Over the development recordings' frames (the studio's calibration
+    frames, seeds 11-13 and 40-47, as training), the per-frame residual was 1.63 cm RMS with
+    the linear correction and 1.34 with this (3.4 % -> 1.3 % of frames beyond 3 cm); ridge on
+    all groups 1.82, gradient boosting 1.40, small MLPs 1.40-1.46. A mean of neighbours never
+    extrapolates, and a cloud farther from the calibration frames than `max_distance_`
+    (the k-th neighbour distance that `gate` of the calibration frames stay within, leave-one-
+    out) gets NaN, so the caller keeps its other correction there."""
+
+    def __init__(self, k: int = 10, gate: float = 0.99) -> None:
+        self.k = int(k)
+        self.gate = float(gate)
+        self._tree = None
+
+    def fit(self, X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[str, ...]
+            ) -> "KnnOffset":
+        """X (n, d) descriptors of the `features` groups, Y (n, 3) targets (robot frame, m:
+        truth - centre - hand-built offset). Rows with a non-finite value are left out;
+        ValueError for mismatched shapes, unknown groups, k < 1, a gate outside (0, 1] or
+        fewer than k + 1 usable frames."""
+        from scipy.spatial import cKDTree
+
+        from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
+
+        X, Y = np.asarray(X, float), np.asarray(Y, float)
+        if X.ndim != 2 or Y.shape != (len(X), 3):
+            raise ValueError(f"X must be (n, d) and Y (n, 3); got {X.shape} and {Y.shape}")
+        unknown = [f for f in features if f not in CLOUD_DESCRIPTORS]
+        if unknown:
+            raise ValueError(f"unknown descriptor groups {unknown} (one of "
+                             f"{', '.join(CLOUD_DESCRIPTORS)})")
+        d = sum(CLOUD_DESCRIPTORS[f] for f in features)
+        if X.shape[1] != d:
+            raise ValueError(f"X has {X.shape[1]} columns; features {list(features)} have {d}")
+        if self.k < 1:
+            raise ValueError(f"k must be >= 1, not {self.k}")
+        if not 0 < self.gate <= 1:
+            raise ValueError(f"gate must be a fraction in (0, 1], not {self.gate!r}")
+        ok = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(Y), axis=1)
+        X, Y = X[ok], Y[ok]
+        if len(X) < self.k + 1:
+            raise ValueError(f"{len(X)} usable frames; at least k + 1 = {self.k + 1} are needed")
+        self.features_ = list(features)
+        self.center_ = X.mean(axis=0)
+        sd = X.std(axis=0)
+        self.scale_ = np.where(sd > 1e-12, sd, 1.0)
+        self.X_ = (X - self.center_) / self.scale_
+        self.Y_ = Y
+        self._tree = cKDTree(self.X_)
+        dist, _ = self._tree.query(self.X_, self.k + 1)        # itself first
+        self.max_distance_ = float(np.quantile(dist[:, -1], self.gate))
+        return self
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """(n, d) or (d,) descriptors -> (n, 3) or (3,) corrections (robot frame, m); NaN rows
+        where a descriptor is not finite or the k-th neighbour is beyond `max_distance_`."""
+        if self._tree is None:
+            raise ValueError("KnnOffset is not fitted")
+        x = np.asarray(X, float)
+        one = x.ndim == 1
+        x = np.atleast_2d(x)
+        if x.shape[1] != self.X_.shape[1]:
+            raise ValueError(f"expected {self.X_.shape[1]} descriptors, got {x.shape[1]}")
+        out = np.full((len(x), 3), np.nan)
+        ok = np.all(np.isfinite(x), axis=1)
+        if ok.any():
+            dist, idx = self._tree.query((x[ok] - self.center_) / self.scale_, self.k)
+            dist, idx = dist.reshape(-1, self.k), idx.reshape(-1, self.k)
+            pred = self.Y_[idx].mean(axis=1)
+            pred[dist[:, -1] > self.max_distance_] = np.nan
+            out[ok] = pred
+        return out[0] if one else out
+
+    def save(self, path: str | Path) -> None:
+        """Write the model (.npz: the calibration frames in float32, the standardisation and
+        the gate distance) via a temporary file."""
+        if self._tree is None:
+            raise ValueError("KnnOffset is not fitted")
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, X=self.X_.astype(np.float32), Y=self.Y_.astype(np.float32),
+                                center=self.center_, scale=self.scale_,
+                                features=np.array(self.features_), k=self.k, gate=self.gate,
+                                max_distance=self.max_distance_)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "KnnOffset":
+        """Read a model written by `save`; ValueError naming the file when it is not one."""
+        from scipy.spatial import cKDTree
+
+        from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
+
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                X, Y = z["X"].astype(float), z["Y"].astype(float)
+                center, scale = z["center"].astype(float), z["scale"].astype(float)
+                feats = [str(f) for f in z["features"]]
+                k, gate, top = int(z["k"]), float(z["gate"]), float(z["max_distance"])
+        except FileNotFoundError:
+            raise ValueError(f"{path}: no such palm-offset model file") from None
+        except (OSError, KeyError, ValueError, EOFError) as e:
+            raise ValueError(f"{path}: not a palm-offset kNN model (.npz with X, Y, center, "
+                             f"scale, features, k, gate, max_distance): {e}") from None
+        d = sum(CLOUD_DESCRIPTORS.get(f, -10 ** 6) for f in feats)
+        if (d != X.shape[1] if X.ndim == 2 else True) or Y.shape != (len(X), 3) \
+                or center.shape != (d,) or scale.shape != (d,) or not 1 <= k < len(X) \
+                or not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))
+                        and np.all(scale > 0) and np.isfinite(top)):
+            raise ValueError(f"{path}: inconsistent palm-offset kNN model (features {feats}, "
+                             f"X {X.shape}, Y {Y.shape}, k {k})")
+        m = cls(k, gate)
+        m.features_, m.center_, m.scale_, m.X_, m.Y_ = feats, center, scale, X, Y
+        m.max_distance_ = top
+        m._tree = cKDTree(X)
+        return m

@@ -61,7 +61,8 @@ this on 6 of 9 held-out recordings (median 1.90 against 1.26 cm). `palm_fit` (hi
 judged by the depth image, into the segment-based palm instead: every 3rd frame, which the
 studio asks for at 640x480 (off unless asked; numbers at `StereoHandTracker`). With the segment
 kept to its largest connected part (`largest_component`) and the learned offset correction
-fitted on 54 calibration recordings (`synth.studio`), the held-out 640 median is 0.88 cm.
+fitted on 54 calibration recordings (`synth.studio`: a kNN one where the cloud is like the
+calibration clouds, else a linear one), the held-out 640 median is 0.75 cm (0.87 linear alone).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ import sys
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -77,6 +79,9 @@ from demograsp.errors import RecordingError
 from demograsp.geometry.camera import StereoCamera
 from demograsp.geometry.transforms import apply_transform
 from demograsp.tracking.emshift import EMShiftTracker, TrackState
+
+if TYPE_CHECKING:
+    from demograsp.tracking.offset_model import KnnOffset
 from demograsp.tracking.filter import (ParticleFilter3D, estimate_pixel_noise,
                                         estimate_point_noise, rts_smooth)
 from demograsp.tracking.skin import find_hand
@@ -467,8 +472,9 @@ def cloud_descriptors(points: np.ndarray, p: np.ndarray, cov: np.ndarray,
             elif g == "median":
                 out.append(np.median(rel, axis=0))
             else:
-                m2 = np.maximum(np.mean(rel ** 2, axis=0), 1e-12)
-                out.append(np.clip(np.mean(rel ** 3, axis=0) / m2 ** 1.5, -3.0, 3.0))
+                r2 = rel * rel                   # products, not ** 3: float pow is 5x slower
+                m2 = np.maximum(np.mean(r2, axis=0), 1e-12)
+                out.append(np.clip(np.mean(r2 * rel, axis=0) / m2 ** 1.5, -3.0, 3.0))
         else:
             raise ValueError(f"unknown cloud descriptor {g!r} (one of "
                              f"{', '.join(CLOUD_DESCRIPTORS)})")
@@ -495,6 +501,37 @@ def linear_offset_model(model: dict, source: str = "hand_offset_linear"
     if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
         raise ValueError(f"{source}.weights and bias must be finite")
     return list(feats), W, b
+
+
+PACKAGE_MODEL_PREFIX = "package:"
+
+
+def knn_offset_model(model: "KnnOffset | str | Path", source: str = "hand_offset_knn"
+                     ) -> "KnnOffset":
+    """A kNN palm-offset model (`offset_model.KnnOffset`) from itself, a file path or
+    "package:NAME" (a model shipped in demograsp/data, e.g. the studio hand's); ValueError
+    naming `source` and the file otherwise."""
+    from demograsp.tracking.offset_model import KnnOffset
+
+    if isinstance(model, KnnOffset):
+        return model
+    if not isinstance(model, (str, Path)):
+        raise ValueError(f"{source} must be a KnnOffset or the path of one (.npz), not "
+                         f"{type(model).__name__}")
+    text = str(model)
+    if text.startswith(PACKAGE_MODEL_PREFIX):
+        from importlib.resources import files
+
+        name = text[len(PACKAGE_MODEL_PREFIX):]
+        if not name or "/" in name or "\\" in name or name.startswith("."):
+            raise ValueError(f"{source}: {text!r} does not name a file in demograsp/data")
+        path = Path(str(files("demograsp") / "data" / name))
+    else:
+        path = Path(text)
+    try:
+        return KnnOffset.load(path)
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None
 
 
 def linear_offset_clip(model: dict, source: str = "hand_offset_linear") -> np.ndarray | None:
@@ -942,6 +979,24 @@ class StereoHandTracker:
     object are at its depth; box1's grasp bias (+1.6, +0.7, +0.2) cm stayed, so it is not
     box-top points); the filter's pixel sigma halved (demo mean 1.55 -> 1.42 but held-out
     1.150 -> 1.164, bottle3 640 1.40).
+    `hand_offset_knn` (an `offset_model.KnnOffset`, its .npz path or "package:NAME"; None =
+    off): that correction as the mean of the 10 calibration frames whose clouds look most
+    alike (every descriptor group, standardised), in place of the linear one wherever the
+    cloud's 10th neighbour is within the model's gate (the distance 99 % of the calibration
+    frames' own are within); beyond it, the linear one. Why: the residual is not linear in
+    the cloud's shape -- a hand opening to let go of the bottle, fingers towards the camera,
+    needed 5 cm more depth than the linear correction gave (development bottle50 640, frames
+    289-294). Development recordings (seeds 30-35 both sizes and bottles 50-59; the same
+    calibration frames as the linear model's, each recording tracked end to end, 3 filter
+    seeds), median filtered RMSE: 640 0.938 -> 0.736 cm (17 of 18 better), 320 1.342 ->
+    0.995, bottles 1.275 -> 1.075; frames > 5 cm 24.0 -> 24.7. Without the gate, a cloud
+    just after a lost view (book35 320 frame 149, 10th neighbour at 6.3 against the gate's
+    5.6) took a 7 cm correction that the offset's rate limit then held for 10 frames (10
+    frames > 5 cm). Held out once (bench_stereo --product-only --more-seeds 20-25): 640
+    0.874 -> 0.753 cm (21 of 27 better), 320 1.146 -> 0.999; frames > 5 cm 640 5.3 -> 3.7, 320
+    2.3 -> 25.0 (book19, the hand at rest at the end, where the 10 neighbours' offsets
+    spread 2-4 cm). About 0.9 ms a frame (the descriptors, and the query of
+    `scipy.spatial.cKDTree`).
     A view lost (or dropped as inconsistent) for `reseed_after` frames while the other tracks
     is re-seeded: the good view's hand region is searched along the epipolar line in the
     lost view (`epipolar_box`, depths within `reseed_depth` of the filter's estimate) and the
@@ -1175,7 +1230,8 @@ class StereoHandTracker:
                  hand_offset: tuple | np.ndarray | None = None,
                  hand_offset_ref: tuple | np.ndarray | None = None,
                  hand_curl_up: float = 0.0, hand_curl_extent: float = 0.045,
-                 hand_offset_linear: dict | None = None, rescue: bool = True,
+                 hand_offset_linear: dict | None = None,
+                 hand_offset_knn: "KnnOffset | str | Path | None" = None, rescue: bool = True,
                  rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
                  last_gate: bool = True, depth_model: bool = False,
                  depth_model_table: float = 0.0, pair_disparity_tol: float = 12.0,
@@ -1243,6 +1299,8 @@ class StereoHandTracker:
             linear_offset_model(hand_offset_linear)
         self.hand_offset_clip = None if hand_offset_linear is None else \
             linear_offset_clip(hand_offset_linear)
+        self.hand_offset_knn = None if hand_offset_knn is None else \
+            knn_offset_model(hand_offset_knn)
         self.table_z = None if table_z is None else float(table_z)
         self.hand_offset = None if hand_offset is None else np.asarray(hand_offset,
                                                                        float).reshape(3)
@@ -1767,15 +1825,25 @@ class StereoHandTracker:
                      points: np.ndarray | None = None) -> np.ndarray | None:
         """The segment centre -> palm centre offset of this frame (left frame, m; None before
         any is known): `hand_built_offset`, the last one where the axes are undefined, plus the
-        linear correction (`hand_offset_linear`, from the cloud's `points`; only where the axes
-        are defined), turned at most `hand_offset_rate` m/s from the last frame's while
-        `tracking` (not after a restart)."""
+        learned correction from the cloud's `points` (only where the axes are defined):
+        `hand_offset_knn`'s where the cloud is within its gate, else `hand_offset_linear`'s;
+        turned at most `hand_offset_rate` m/s from the last frame's while `tracking` (not
+        after a restart)."""
         R, off, extra = self.hand_built_offset(p, cov)
         corr = np.zeros(3)
-        if self.hand_offset_linear is not None and np.all(np.isfinite(off)):
+        cloud = p[None] if points is None or len(points) == 0 else points
+        knn = None
+        if self.hand_offset_knn is not None and np.all(np.isfinite(off)):
+            x = cloud_descriptors(cloud, p, cov, self.robot_T_left,
+                                  self.hand_offset_knn.features_, axes=R,
+                                  curl_extent=self.hand_curl_extent)
+            knn = self.hand_offset_knn.predict(x)    # NaN: unlike the calibration clouds
+            if np.all(np.isfinite(knn)):
+                corr = self.robot_T_left[:3, :3].T @ knn
+        if self.hand_offset_linear is not None and np.all(np.isfinite(off)) \
+                and not (knn is not None and np.all(np.isfinite(knn))):
             feats, W, b = self.hand_offset_linear
-            x = cloud_descriptors(p[None] if points is None or len(points) == 0 else points,
-                                  p, cov, self.robot_T_left, feats, axes=R,
+            x = cloud_descriptors(cloud, p, cov, self.robot_T_left, feats, axes=R,
                                   curl_extent=self.hand_curl_extent)
             if np.all(np.isfinite(x)):
                 if self.hand_offset_clip is not None:
@@ -2646,6 +2714,8 @@ def hint_tracker_kwargs(hints: dict) -> dict:
         kw["hand_curl_extent"] = float(hints["hand_curl_extent_m"])
     if "palm_offset_linear" in hints:
         kw["hand_offset_linear"] = dict(hints["palm_offset_linear"])
+    if "palm_offset_knn" in hints:
+        kw["hand_offset_knn"] = hints["palm_offset_knn"]
     if "palm_fit_weight" in hints:
         kw["palm_fit"] = float(hints["palm_fit_weight"])
     if "palm_fit_every" in hints:
@@ -2679,7 +2749,11 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     (`StereoHandTracker` `hand_curl_up`); `palm_offset_linear` {"features": [...], "weights":
     k x 3, "bias": 3, optional "clip": k x [lo, hi]} (robot frame, m): a linear correction of
     that per-frame offset from the segment cloud's `cloud_descriptors`, clipped into "clip"
-    first (`StereoHandTracker` `hand_offset_linear`);
+    first (`StereoHandTracker` `hand_offset_linear`); `palm_offset_knn` (a kNN model file,
+    `offset_model.KnnOffset`, relative to the recording.json's folder, or "package:NAME" for
+    one shipped in demograsp/data): the correction from the most alike calibration clouds,
+    taken in place of the linear one wherever the cloud is within the model's gate
+    (`StereoHandTracker` `hand_offset_knn`);
     `palm_fit_weight` (0-1): the weight of the palm of a hand model fitted to the segment cloud
     in the mean with the segment-based palm (`StereoHandTracker` `palm_fit`, `handfit`);
     `palm_fit_every` (whole number >= 1, default `PALM_FIT_EVERY`): fit every this many
@@ -2724,6 +2798,22 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
         out["palm_offset_linear"] = {"features": feats, "weights": W, "bias": b}
         if clip is not None:
             out["palm_offset_linear"]["clip"] = clip
+    if "palm_offset_knn" in out:
+        v = out["palm_offset_knn"]
+        if not isinstance(v, str) or not v.strip():
+            raise RecordingError("tracking.palm_offset_knn must be the path of a kNN palm-offset "
+                                 f"model (.npz) or {PACKAGE_MODEL_PREFIX}NAME", source)
+        if not v.startswith(PACKAGE_MODEL_PREFIX):
+            path = Path(v).expanduser()
+            if not path.is_absolute():          # beside the recording.json that names it
+                path = Path(source).parent / path
+            if not path.is_file():
+                raise RecordingError(f"tracking.palm_offset_knn: no model file {path}", source)
+            v = str(path)
+        try:
+            out["palm_offset_knn"] = knn_offset_model(v, "tracking.palm_offset_knn")
+        except ValueError as e:
+            raise RecordingError(str(e), source) from None
     for key in ("palm_offset_curl_up", "hand_curl_extent_m", "palm_fit_weight"):
         if key in out:
             try:
