@@ -168,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--sizes: expected widths like 320,640, got {args.sizes!r}") from None
     if args.alpha <= 0:
         raise SystemExit(f"--alpha must be > 0, not {args.alpha}")
+    if args.k < 1:
+        raise SystemExit(f"--k must be >= 1, not {args.k}")
     if args.clip is not None and not 0 <= args.clip < 0.5:
         raise SystemExit(f"--clip must be a tail fraction in [0, 0.5), not {args.clip}")
     from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
@@ -185,8 +187,6 @@ def main(argv: list[str] | None = None) -> int:
     recs = []
     for w in widths:
         recs += studio_recordings(CACHE, False, specs, sizes=((w, w * 3 // 4),))
-    if args.k < 1:
-        raise SystemExit(f"--k must be >= 1, not {args.k}")
     X, Y, t0 = [], [], time.perf_counter()
     feats = (args.features.split(",") if args.features
              else product_hints((640, 480))["palm_offset_linear"]["features"])
