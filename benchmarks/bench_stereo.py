@@ -206,6 +206,10 @@ STUDIO_CALIB = [("box", 11, 2), ("bottle", 12, 2), ("book", 13, 2)]
 # (synth.studio.HAND_OFFSET_LINEAR_*) is fitted on these and the three above
 # (benchmarks/calibrate_hand_offset.py); never evaluated
 STUDIO_CALIB_SEEDS = tuple(range(40, 48))
+# and these as well for the kNN correction (demograsp/data/hand_offset_knn.npz): more frames
+# helped it on the development recordings (calibrate_hand_offset.py --seeds 11-13,40-47,60-67
+# --k 15 --knn); never evaluated
+STUDIO_CALIB_KNN_SEEDS = tuple(range(60, 68))
 # more held-out seeds for the shipped path only: how often tracking fails outright (the three
 # above understated it; nothing was fitted on these)
 STUDIO_MORE = [("box", 14, 2), ("bottle", 15, 2), ("book", 16, 2), ("box", 17, 2),
@@ -232,7 +236,8 @@ def more_seeds(text: str | None) -> list[tuple[str, int, int]]:
     if not 0 <= lo <= hi:
         raise SystemExit(f"--more-seeds: expected 0 <= A <= B, got {text!r}")
     taken = ({s for _o, s, _d in STUDIO_FULL + STUDIO_CALIB + STUDIO_MORE}
-             | set(STUDIO_DEV_SEEDS) | set(STUDIO_DEV_BOTTLE_SEEDS) | set(STUDIO_CALIB_SEEDS))
+             | set(STUDIO_DEV_SEEDS) | set(STUDIO_DEV_BOTTLE_SEEDS) | set(STUDIO_CALIB_SEEDS)
+             | set(STUDIO_CALIB_KNN_SEEDS))
     if taken & set(range(lo, hi + 1)):
         raise SystemExit(f"--more-seeds {text}: seeds {sorted(taken)} are already used "
                          "(calibration, development or the fixed held-out set)")

@@ -19,10 +19,12 @@ does the last two steps from scratch:
 
 It prints both and writes them as JSON (`--out`), in the recording.json hints' format
 (`palm_offset_linear`, `palm_offset_left`, `palm_offset_knn`). Nothing here is evaluated on
-the recordings it is fitted on; use `bench_stereo.py --hints FILE` on other seeds for that.
+the recordings it is fitted on: put the values into `synth.studio` (and the kNN file into
+demograsp/data) and run `bench_stereo.py --product-only` on other seeds for that. The shipped
+linear correction is the default seeds' fit (`--clip 0.02`); the shipped kNN file is
 
-    python benchmarks/calibrate_hand_offset.py --knn /tmp/hand_offset_knn.npz \
-        --out /tmp/hand_offset.json
+    python benchmarks/calibrate_hand_offset.py --seeds 11-13,40-47,60-67 --clip 0.02 \
+        --k 15 --knn hand_offset_knn.npz --out /tmp/hand_offset.json
 """
 
 from __future__ import annotations
@@ -92,9 +94,12 @@ def capture(path: Path, hints: dict, features: list[str] | None = None) -> dict:
 
     with mock.patch.object(recording_mod.Recording, "frames", frames_counted), \
             mock.patch.object(stereo.StereoHandTracker, "_palm_offset", palm_offset_recorded):
+        # hand_offset_knn=None: a recording rendered since the studio ships the kNN correction
+        # names it in its own hints, which would otherwise fill in what `hints` leaves out
+        kw = {"hand_offset_knn": None, **stereo.hint_tracker_kwargs(hints)}
         tr = stereo.track_recording(path, progress=False, keep_states=False, back_frames=0,
                                     palm_offset=np.asarray(hints["palm_offset_left"], float),
-                                    **stereo.hint_tracker_kwargs(hints))
+                                    **kw)
     tracked = ~tr.lost_left & ~tr.lost_right
     idx = np.array(sorted(i for i in rows if 0 <= i < len(tr) and tracked[i]), int)
     if len(idx) == 0:
@@ -128,7 +133,7 @@ def remainder(paths: list, hints: dict) -> np.ndarray:
         f = rec.truth().frames
         truth_l = np.c_[f["xl"], f["yl"], f["zl"]]
         tr = track_recording(path, progress=False, keep_states=False, palm_offset=None,
-                             **hint_tracker_kwargs(hints))
+                             **{"hand_offset_knn": None, **hint_tracker_kwargs(hints)})
         P, _c, _i = filter_centres(rec.camera, tr.left_measured, tr.right_measured,
                                    tr.scores_left, tr.scores_right, tr.lost_left, tr.lost_right,
                                    rec.fps, rec.robot_T_left, depth_scale=tr.depth_scale)

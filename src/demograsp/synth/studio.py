@@ -375,11 +375,11 @@ HAND_OFFSET_LINEAR_CLIP = (
     (-0.00125354, 0.0102874),
 )
 # The kNN correction (`tracking.offset_model.KnnOffset`, hints palm_offset_knn), taken in place
-# of the linear one where the cloud is within its gate: the same calibration frames (the
-# linear correction's recordings, both sizes, tracked with the linear correction alone),
-# every descriptor group, k = 10; the file is `benchmarks/calibrate_hand_offset.py --clip 0.02
-# --knn`'s. Chosen on the development recordings (`StereoHandTracker` hand_offset_knn has
-# the numbers).
+# of the linear one where the cloud is within its gate: the linear correction's calibration
+# recordings and 48 more (seeds 60-67, both sizes; all tracked with the linear correction
+# alone), every descriptor group, k = 15; the file is `benchmarks/calibrate_hand_offset.py
+# --seeds 11-13,40-47,60-67 --clip 0.02 --k 15 --knn`'s. Chosen on the development recordings
+# (`StereoHandTracker` hand_offset_knn has the numbers).
 HAND_OFFSET_KNN = "package:hand_offset_knn.npz"
 # The hand-model fit (`tracking.handfit`; hints palm_fit_weight, palm_fit_every) on recordings
 # at least this wide. Chosen on the development seeds 30-35 at 640x480 (18 recordings): 1.59 ->

@@ -87,7 +87,9 @@ class KnnOffset:
     one of similar spread). Over the development recordings' frames (the studio's calibration
     frames, seeds 11-13 and 40-47, as training), the per-frame residual was 1.63 cm RMS with
     the linear correction and 1.34 with this (3.4 % -> 1.3 % of frames beyond 3 cm); ridge on
-    all groups 1.82, gradient boosting 1.40, small MLPs 1.40-1.46. A mean of neighbours never
+    all groups 1.82, gradient boosting 1.40, small MLPs 1.40-1.46. More frames help: with the
+    gate (the linear correction beyond it), 54 -> 102 calibration recordings took it from
+    1.40 to 1.35 cm (k = 10) and 1.34 (k = 15). A mean of neighbours never
     extrapolates, and a cloud farther from the calibration frames than `max_distance_`
     (the k-th neighbour distance that `gate` of the calibration frames stay within, leave-one-
     out) gets NaN, so the caller keeps its other correction there."""

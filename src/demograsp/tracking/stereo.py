@@ -980,22 +980,28 @@ class StereoHandTracker:
     box-top points); the filter's pixel sigma halved (demo mean 1.55 -> 1.42 but held-out
     1.150 -> 1.164, bottle3 640 1.40).
     `hand_offset_knn` (an `offset_model.KnnOffset`, its .npz path or "package:NAME"; None =
-    off): that correction as the mean of the 10 calibration frames whose clouds look most
-    alike (every descriptor group, standardised), in place of the linear one wherever the
-    cloud's 10th neighbour is within the model's gate (the distance 99 % of the calibration
-    frames' own are within); beyond it, the linear one. Why: the residual is not linear in
+    off): that correction as the mean of the k calibration frames whose clouds look most
+    alike (every descriptor group, standardised; the studio's: k = 15 of 33448 frames), in
+    place of the linear one wherever the cloud's k-th neighbour is within the model's gate
+    (the distance 99 % of the calibration frames' own are within); beyond it, the linear
+    one. Why: the residual is not linear in
     the cloud's shape -- a hand opening to let go of the bottle, fingers towards the camera,
     needed 5 cm more depth than the linear correction gave (development bottle50 640, frames
-    289-294). Development recordings (seeds 30-35 both sizes and bottles 50-59; the same
-    calibration frames as the linear model's, each recording tracked end to end, 3 filter
-    seeds), median filtered RMSE: 640 0.938 -> 0.736 cm (17 of 18 better), 320 1.342 ->
-    0.995, bottles 1.275 -> 1.075; frames > 5 cm 24.0 -> 24.7. Without the gate, a cloud
-    just after a lost view (book35 320 frame 149, 10th neighbour at 6.3 against the gate's
-    5.6) took a 7 cm correction that the offset's rate limit then held for 10 frames (10
-    frames > 5 cm). Held out once (bench_stereo --product-only --more-seeds 20-25): 640
-    0.874 -> 0.753 cm (21 of 27 better), 320 1.146 -> 0.999; frames > 5 cm 640 5.3 -> 3.7, 320
-    2.3 -> 25.0 (book19, the hand at rest at the end, where the 10 neighbours' offsets
-    spread 2-4 cm). About 0.9 ms a frame (the descriptors, and the query of
+    289-294). Development recordings (seeds 30-35 both sizes and bottles 50-59, each tracked
+    end to end, 3 filter seeds), median filtered RMSE against the linear correction alone:
+    fitted on the linear model's 54 calibration recordings with k = 10, 640 0.938 -> 0.736
+    cm (17 of 18 better), 320 1.342 -> 0.995, bottles 1.275 -> 1.075, frames > 5 cm 24.0 ->
+    24.7; on those and 48 more (seeds 60-67, 102 recordings) with k = 10: 0.721 / 0.979 /
+    0.998, 22.0; with k = 15 (shipped): 0.697 / 0.930 / 1.002, 21.7. Without the gate, a
+    cloud just after a lost view (book35 320 frame 149, 10th neighbour at 6.3 against the
+    gate's 5.6) took a 7 cm correction that the offset's rate limit then held for 10 frames
+    (10 frames > 5 cm). Held out (bench_stereo --product-only --more-seeds 20-25), the 54-
+    recording k = 10 model: 640 0.874 -> 0.753 cm (21 of 27 better), 320 1.146 -> 0.999;
+    frames > 5 cm 640 5.3 -> 3.7, 320 2.3 -> 25.0 (book19, the hand at rest at the end, where
+    the 10 neighbours' offsets spread 2-4 cm); the shipped model, held out once after it was
+    chosen: 640 0.874 -> 0.765 (22 of 27 better; 16 -> 24 <= 1 cm), 320 1.146 -> 0.934,
+    frames > 5 cm 640 5.3 -> 16.0 (bottle22 12.7: after a lost view at frame 128 the track
+    went another way), 320 2.3 -> 0. About 0.9 ms a frame (the descriptors, and the query of
     `scipy.spatial.cKDTree`).
     A view lost (or dropped as inconsistent) for `reseed_after` frames while the other tracks
     is re-seeded: the good view's hand region is searched along the epipolar line in the
