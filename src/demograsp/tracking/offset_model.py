@@ -5,7 +5,9 @@ hand-built offset (principal frame, curl term) still misses depends on how the h
 which the segment cloud's shape shows (`stereo.cloud_descriptors`). This module fits that
 correction from frames with a known palm (the studio's truth; `benchmarks/
 calibrate_hand_offset.py` collects them): ridge regression on standardised descriptors
-(scikit-learn), reweighted so frames tracked on the wrong thing do not steer it.
+(scikit-learn), reweighted so frames tracked on the wrong thing do not steer it
+(`fit_linear_offset`), and the mean of the most alike calibration frames (`KnnOffset`), which
+the tracker prefers wherever the cloud is like one it was fitted on.
 """
 
 from __future__ import annotations
