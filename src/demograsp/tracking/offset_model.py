@@ -17,6 +17,34 @@ from pathlib import Path
 import numpy as np
 
 
+def _checked_frames(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[str, ...]
+                    ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Descriptors X (n, d) of the `features` groups and targets Y (n, 3) as float arrays,
+    rows with a non-finite value left out, and d; ValueError for mismatched shapes, unknown
+    groups or a column count the groups do not have."""
+    from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
+
+    X = np.asarray(X, float)
+    Y = np.asarray(Y, float)
+    if X.ndim != 2 or Y.shape != (len(X), 3):
+        raise ValueError(f"X must be (n, k) and Y (n, 3); got {X.shape} and {Y.shape}")
+    unknown = [f for f in features if f not in CLOUD_DESCRIPTORS]
+    if unknown:
+        raise ValueError(f"unknown descriptor groups {unknown} (one of "
+                         f"{', '.join(CLOUD_DESCRIPTORS)})")
+    k = sum(CLOUD_DESCRIPTORS[f] for f in features)
+    if X.shape[1] != k:
+        raise ValueError(f"X has {X.shape[1]} columns; features {list(features)} have {k}")
+    ok = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(Y), axis=1)
+    return X[ok], Y[ok], k
+
+
+def _standardisation(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each column's mean and standard deviation (1 where the column is constant)."""
+    sd = X.std(axis=0)
+    return X.mean(axis=0), np.where(sd > 1e-12, sd, 1.0)
+
+
 def fit_linear_offset(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[str, ...],
                       alpha: float = 3.0, rounds: int = 4, huber: float = 1.345,
                       clip: float | None = None) -> tuple[dict, dict]:
@@ -33,28 +61,13 @@ def fit_linear_offset(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[
     for mismatched shapes, fewer frames than 2 k, or a bad alpha."""
     from sklearn.linear_model import Ridge
 
-    from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
-
-    X = np.asarray(X, float)
-    Y = np.asarray(Y, float)
-    if X.ndim != 2 or Y.shape != (len(X), 3):
-        raise ValueError(f"X must be (n, k) and Y (n, 3); got {X.shape} and {Y.shape}")
-    unknown = [f for f in features if f not in CLOUD_DESCRIPTORS]
-    if unknown:
-        raise ValueError(f"unknown descriptor groups {unknown} (one of "
-                         f"{', '.join(CLOUD_DESCRIPTORS)})")
-    k = sum(CLOUD_DESCRIPTORS[f] for f in features)
-    if X.shape[1] != k:
-        raise ValueError(f"X has {X.shape[1]} columns; features {list(features)} have {k}")
+    X, Y, k = _checked_frames(X, Y, features)
     if not (np.isfinite(alpha) and alpha > 0):
         raise ValueError(f"alpha must be > 0, not {alpha!r}")
-    ok = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(Y), axis=1)
-    X, Y = X[ok], Y[ok]
     if len(X) < 2 * k:
         raise ValueError(f"{len(X)} usable frames; at least {2 * k} are needed for {k} "
                          "descriptors")
-    mu, sd = X.mean(axis=0), X.std(axis=0)
-    sd = np.where(sd > 1e-12, sd, 1.0)
+    mu, sd = _standardisation(X)
     Z = (X - mu) / sd
     w = np.ones(len(X))
     model = Ridge(alpha=float(alpha))
@@ -109,30 +122,15 @@ class KnnOffset:
         fewer than k + 1 usable frames."""
         from scipy.spatial import cKDTree
 
-        from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
-
-        X, Y = np.asarray(X, float), np.asarray(Y, float)
-        if X.ndim != 2 or Y.shape != (len(X), 3):
-            raise ValueError(f"X must be (n, d) and Y (n, 3); got {X.shape} and {Y.shape}")
-        unknown = [f for f in features if f not in CLOUD_DESCRIPTORS]
-        if unknown:
-            raise ValueError(f"unknown descriptor groups {unknown} (one of "
-                             f"{', '.join(CLOUD_DESCRIPTORS)})")
-        d = sum(CLOUD_DESCRIPTORS[f] for f in features)
-        if X.shape[1] != d:
-            raise ValueError(f"X has {X.shape[1]} columns; features {list(features)} have {d}")
+        X, Y, _d = _checked_frames(X, Y, features)
         if self.k < 1:
             raise ValueError(f"k must be >= 1, not {self.k}")
         if not 0 < self.gate <= 1:
             raise ValueError(f"gate must be a fraction in (0, 1], not {self.gate!r}")
-        ok = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(Y), axis=1)
-        X, Y = X[ok], Y[ok]
         if len(X) < self.k + 1:
             raise ValueError(f"{len(X)} usable frames; at least k + 1 = {self.k + 1} are needed")
         self.features_ = list(features)
-        self.center_ = X.mean(axis=0)
-        sd = X.std(axis=0)
-        self.scale_ = np.where(sd > 1e-12, sd, 1.0)
+        self.center_, self.scale_ = _standardisation(X)
         self.X_ = (X - self.center_) / self.scale_
         self.Y_ = Y
         self._tree = cKDTree(self.X_)

@@ -1838,16 +1838,16 @@ class StereoHandTracker:
         R, off, extra = self.hand_built_offset(p, cov)
         corr = np.zeros(3)
         cloud = p[None] if points is None or len(points) == 0 else points
-        knn = None
+        by_knn = False
         if self.hand_offset_knn is not None and np.all(np.isfinite(off)):
             x = cloud_descriptors(cloud, p, cov, self.robot_T_left,
                                   self.hand_offset_knn.features_, axes=R,
                                   curl_extent=self.hand_curl_extent)
             knn = self.hand_offset_knn.predict(x)    # NaN: unlike the calibration clouds
-            if np.all(np.isfinite(knn)):
+            by_knn = bool(np.all(np.isfinite(knn)))
+            if by_knn:
                 corr = self.robot_T_left[:3, :3].T @ knn
-        if self.hand_offset_linear is not None and np.all(np.isfinite(off)) \
-                and not (knn is not None and np.all(np.isfinite(knn))):
+        if self.hand_offset_linear is not None and np.all(np.isfinite(off)) and not by_knn:
             feats, W, b = self.hand_offset_linear
             x = cloud_descriptors(cloud, p, cov, self.robot_T_left, feats, axes=R,
                                   curl_extent=self.hand_curl_extent)
