@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="320,640", help="image widths (default 320,640)")
     ap.add_argument("--alpha", type=float, default=3.0, help="ridge alpha (standardised)")
     ap.add_argument("--features", help="descriptor groups, comma-separated (default: the "
-                         "shipped model's; see tracking.stereo.CLOUD_DESCRIPTORS)")
+                         "shipped model's; see tracking.offset_model.CLOUD_DESCRIPTORS)")
     ap.add_argument("--clip", type=float, default=None,
                     help="also store each descriptor's [q, 1-q] quantile range for this tail "
                          "fraction q (e.g. 0.005); the tracker clips descriptors into it")

@@ -2,7 +2,7 @@
 
 Combines four stages that each see part of the story:
 - *when*: the spoken "start" / "stop" intervals (`speech.segment_file`);
-- *where the hand went*: the 3D hand track (`tracking.stereo.track_recording`), cut at the
+- *where the hand went*: the 3D hand track (`tracking.offline.track_recording`), cut at the
   interval's frames -> trajectory (robot frame) and its times;
 - *how it grasped*: eigen-hands on the tracker's weight images of the frames just before
   "stop" (`posture.EigenHands.decide`), mapped to a Barrett configuration (`posture.barrett`);
@@ -238,7 +238,7 @@ def extract_demonstrations(recording, objects_db=None, posture_model=None, track
         posture_model = load_bundled_model()
     bmap = load_barrett_map(barrett_path)
     if track is None:
-        from demograsp.tracking.stereo import track_recording
+        from demograsp.tracking.offline import track_recording
 
         track = track_recording(rec.path, progress=progress)
     db = _as_db(objects_db)

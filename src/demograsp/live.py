@@ -158,7 +158,7 @@ def track_stream(stereo: StereoSource, camera: StereoCamera,
     a replayed recording — with the same `StereoHandTracker` the offline path uses.
 
     `on_state(index, t, StereoState)` is called per frame (e.g. to print or drive a robot).
-    `hints`: the scene's tracking hints (as `tracking.stereo.tracking_hints` reads them from a
+    `hints`: the scene's tracking hints (as `tracking.offline.tracking_hints` reads them from a
     recording.json: workspace, pairing, blob-to-palm offset, frames to wait before
     initialising). Returns the columns of the track CSV (`frame,t,x,y,z,confidence,lost_left,
     lost_right,lx,ly,rx,ry`)."""
@@ -166,7 +166,8 @@ def track_stream(stereo: StereoSource, camera: StereoCamera,
 
     from tqdm import tqdm
 
-    from demograsp.tracking.stereo import StereoHandTracker, hint_tracker_kwargs
+    from demograsp.tracking.offline import hint_tracker_kwargs
+    from demograsp.tracking.stereo import StereoHandTracker
 
     hints = dict(hints or {})
     kw = hint_tracker_kwargs(hints)

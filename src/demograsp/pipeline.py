@@ -62,7 +62,7 @@ def analyse_recording(recording: str | Path, out_dir: str | Path, objects_db,
     (the tracker's weight image and the left image around the hand at each "stop", for the
     report). Returns the warnings."""
     from demograsp.demonstrations import extract_demonstrations, write_demonstrations
-    from demograsp.tracking.stereo import track_recording
+    from demograsp.tracking.offline import track_recording
 
     rec = _open(recording)
     out_dir = Path(out_dir)

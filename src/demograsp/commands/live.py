@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     hints = None
     if args.hints is not None:
         from demograsp.io import read_json
-        from demograsp.tracking.stereo import tracking_hints
+        from demograsp.tracking.offline import tracking_hints
 
         hints = tracking_hints(read_json(args.hints), args.hints)
     cols = track_stream(stereo, camera, robot_T_left, features=args.features,

@@ -3,7 +3,7 @@
 VIDEO (file or image folder) -> CSV `frame,x,y,cov_xx,cov_xy,cov_yy,score,lost,iterations`
 (one row per frame; before the hand is found x, y, cov are empty, lost = 1).
 RECORDING (a folder with recording.json) -> both views, triangulated and filtered by
-`demograsp.tracking.stereo.track_recording` -> `frame,t,x,y,z,confidence,lost_left,...`.
+`demograsp.tracking.offline.track_recording` -> `frame,t,x,y,z,confidence,lost_left,...`.
 """
 
 from __future__ import annotations
@@ -72,14 +72,14 @@ def run(args: argparse.Namespace) -> int:
 
     src = Path(args.source)
     if src.is_dir() and (src / "recording.json").is_file():
-        from demograsp.tracking.stereo import track_recording  # the 3D stage (stereo engineer)
+        from demograsp.tracking.offline import track_recording  # the 3D stage (stereo engineer)
 
         from demograsp.errors import RecordingError
 
         kw = {}
         if args.palm_fit is not None:
             from demograsp.recording import Recording
-            from demograsp.tracking.stereo import has_segment_cloud, tracking_hints
+            from demograsp.tracking.offline import has_segment_cloud, tracking_hints
 
             if not 0.0 <= args.palm_fit <= 1.0:
                 raise RecordingError(f"--palm-fit must be a weight in [0, 1], not "

@@ -48,7 +48,7 @@ def truth_track(rec, frames: Sequence[int], features: str = "color+texture"):
     pixels inside), so the weight image is the tracker's own, without tracking errors. Used
     to train and to measure the posture stage apart from the tracker."""
     from demograsp.tracking.emshift import EMShiftTracker
-    from demograsp.tracking.stereo import HandTrack
+    from demograsp.tracking.offline import HandTrack
 
     from demograsp.demonstrations import POSTURE_RESEED, view_images
 
@@ -144,7 +144,7 @@ def recording_samples(path: str | Path, inputs: Sequence[str] = ("weights",),
             fr.extend(posture_frames(f1, f0, rec.fps, window_s))
         track = truth_track(rec, fr)
     elif track is None:
-        from demograsp.tracking.stereo import track_recording
+        from demograsp.tracking.offline import track_recording
 
         track = track_recording(rec.path, progress=progress)
     n = len(track)

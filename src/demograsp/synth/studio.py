@@ -285,7 +285,7 @@ def _demo_table(plan: StudioPlan, fps: float) -> dict[str, np.ndarray]:
 
 
 # The studio hand's segment centre (the dense-stereo hand point with `hand_point="segment"`:
-# the 3D centre of the whole hand segment, `tracking.stereo.segment_hand_point`) -> palm
+# the 3D centre of the whole hand segment, `tracking.segment.segment_hand_point`) -> palm
 # centre. Measured on three studio recordings rendered only to measure it (box seed 11,
 # bottle seed 12, book seed 13, two demonstrations each, 320x240 and 640x480, skin
 # initialisation; never the recordings it is evaluated on; benchmarks/bench_stereo.py):
@@ -312,7 +312,7 @@ HAND_PALM_OFFSET_LEFT = (-0.0003, 0.0004, -0.0011)
 HAND_CURL_UP = -2.18
 HAND_CURL_EXTENT = 0.045
 # What the hand-built offset above still misses, learned: a linear correction (robot frame, m)
-# of the per-frame offset from the segment cloud's shape (`tracking.stereo.cloud_descriptors`:
+# of the per-frame offset from the segment cloud's shape (`tracking.offset_model.cloud_descriptors`:
 # its principal axes in the robot frame, 9; its three sigmas; the 5/95 % heights of its
 # points about its centre; their median about the centre, 3), added where the cloud's axes
 # are defined. Ridge (alpha 3 on standardised descriptors, Huber reweighting:
@@ -387,7 +387,7 @@ HAND_OFFSET_KNN = "package:hand_offset_knn.npz"
 # ~45 pairs/s. Held out (benchmarks/bench_stereo.py --product-only --more-seeds 20-25
 # --palm-fit 0, 27 recordings at 640x480, once): 1.28 -> 1.12 cm, 17 better and 6 worse. At
 # 320x240 it did not help (1.56 -> 1.57 cm, every frame), so it is left off there. Every 3rd
-# frame since the segment's connectivity step (`tracking.stereo.largest_component`) made the
+# frame since the segment's connectivity step (`tracking.segment.largest_component`) made the
 # fit search more often: every 2nd frame ran at 52-58 pairs/s, every 3rd at 62-64; held out
 # (27 at 640x480) both 1.03 cm median, every 3rd 5 better and 9 worse than every 2nd.
 PALM_FIT_MIN_WIDTH = 480

@@ -87,7 +87,7 @@ class ParticleFilter3D:
     `occlusion_lateral`: with an `update(depth_scale=s)` above 1 the measurement's whole
     covariance is first multiplied by s ** occlusion_lateral (then the ray's variance by s):
     the visible part of a hand mostly hidden behind an object is off across the ray as well
-    (`stereo.filter_centres`, `stereo.OCCLUSION_LATERAL`).
+    (`offline.filter_centres`, `offline.OCCLUSION_LATERAL`).
     """
 
     def __init__(self, camera: StereoCamera, n_particles: int = 1500, pixel_sigma: float = 2.0,

@@ -1,6 +1,6 @@
 """The palm centre from fitting a hand model to the hand's dense stereo cloud.
 
-Why: the segment centre (`stereo.segment_hand_point`) is the centre of the hand's *visible*
+Why: the segment centre (`segment.segment_hand_point`) is the centre of the hand's *visible*
 surface, and which parts of the hand are visible changes with its pose. On studio recordings
 no offset model of that centre got below 2 cm per frame, not even one with the true hand
 orientation (benchmarks/bench_palm_fit.py). A hand model fitted to the cloud knows which of
@@ -35,7 +35,7 @@ ways in one run, every frame, the KD-tree version): median 1.26 -> 1.08 cm, 21 b
 worse; at 320x240 no change (1.56 -> 1.57 cm, 1 better, 1 worse; not looked into). On the 18
 recordings of the development seeds 30-35 at 640: 1.59 -> 1.45 cm, every frame or every 2nd
 frame alike. The studio asks for it (weight 0.5, every 3rd frame since the segment's
-connectivity step, `stereo.largest_component`; every 2nd before) on recordings at least 480
+connectivity step, `segment.largest_component`; every 2nd before) on recordings at least 480
 px wide (`synth.studio.PALM_FIT_HINTS`; held out, this version: 1.28 -> 1.12 cm, 17 better
 and 6 worse); the tracker leaves it off unless asked (details at `StereoHandTracker`).
 
@@ -383,7 +383,7 @@ class DepthWindow:
     """The left view's dense depth around the hand, on the dense matcher's pixel grid: what
     the cameras saw at each pixel (`z`, m; NaN where no disparity was found) and whether the
     hand's colour model took that pixel for hand (`hand`). Built from the points of
-    `stereo.dense_hand_points` (`from_points`); `K` is the left camera's intrinsic matrix.
+    `segment.dense_hand_points` (`from_points`); `K` is the left camera's intrinsic matrix.
 
     Why: the cloud alone cannot tell a model pose whose parts lie where the cameras saw the
     background *through* them from one whose parts are hidden behind the object; a depth image
@@ -523,7 +523,8 @@ class PalmFitter:
         the palm at `anchor` and 1.5 cm either side of it along the viewing ray, in the current
         posture; of the 8 lowest residuals the lowest cost is refined in the open hand, the two
         pre-shapes and the current posture."""
-        from demograsp.tracking.stereo import HAND_AXES_RATIO, principal_frame
+        from demograsp.tracking.offset_model import HAND_AXES_RATIO
+        from demograsp.tracking.segment import principal_frame
 
         axes = principal_frame(np.cov(pts.T), centre / np.linalg.norm(centre),
                                min_ratio=HAND_AXES_RATIO)

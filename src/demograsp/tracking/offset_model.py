@@ -1,8 +1,9 @@
-"""Learning the linear palm-offset correction (`StereoHandTracker` `hand_offset_linear`).
+"""The palm offset's learned corrections (`StereoHandTracker` `hand_offset_linear`,
+`hand_offset_knn`): the segment cloud's descriptors, and the linear and kNN models on them.
 
 The segment centre the tracker measures is not the palm centre the learner wants; what the
 hand-built offset (principal frame, curl term) still misses depends on how the hand is seen,
-which the segment cloud's shape shows (`stereo.cloud_descriptors`). This module fits that
+which the segment cloud's shape shows (`cloud_descriptors`). This module fits that
 correction from frames with a known palm (the studio's truth; `benchmarks/
 calibrate_hand_offset.py` collects them): ridge regression on standardised descriptors
 (scikit-learn), reweighted so frames tracked on the wrong thing do not steer it
@@ -16,14 +17,155 @@ from pathlib import Path
 
 import numpy as np
 
+from demograsp.tracking.segment import SEGMENT_RADIUS, principal_frame
+
+
+# the cloud's axes count where its covariance eigenvalues differ by this factor
+HAND_AXES_RATIO = 1.5
+
+
+def curl_shortening(cov: np.ndarray, extent: float) -> float:
+    """How far (m) the hand cloud's major-axis standard deviation (sqrt of the largest
+    eigenvalue of `cov`) falls short of `extent`; 0 when it is longer. Why: a hand curled round
+    an object (the studio bottle's cylindrical grasp) shows a shorter cloud whose centre (the
+    backs of the fingers) sits above the palm centre (`StereoHandTracker` `hand_curl_up`)."""
+    ev = np.linalg.eigvalsh(np.asarray(cov, float))
+    return max(0.0, float(extent) - float(np.sqrt(max(float(ev[-1]), 0.0))))
+
+
+# `cloud_descriptors` groups and their sizes (`StereoHandTracker` `hand_offset_linear`)
+CLOUD_DESCRIPTORS = {"axes": 9, "sigmas": 3, "curl": 1, "height_quantiles": 2, "median": 3,
+                     "skew": 3}
+
+
+def cloud_descriptors(points: np.ndarray, p: np.ndarray, cov: np.ndarray,
+                      robot_T_left: np.ndarray, groups: list[str] | tuple[str, ...],
+                      axes: np.ndarray | None = None, curl_extent: float = 0.045,
+                      radius: float = SEGMENT_RADIUS) -> np.ndarray:
+    """A hand segment cloud's shape as a few numbers (robot frame, m), for a linear palm-offset
+    model (`StereoHandTracker` `hand_offset_linear`). `points` (N, 3) / `p` / `cov`: the
+    segment's points, centre and covariance (left camera frame, `segment_hand_point`); the
+    points within `radius` of `p` count. Groups, concatenated in the order given:
+    "axes" the principal frame's x, y, z axes (`principal_frame`, or `axes` when given) in the
+    robot frame (9); "sigmas" the square roots of `cov`'s eigenvalues, ascending (3); "curl"
+    `curl_shortening(cov, curl_extent)` (1); "height_quantiles" the 5 and 95 % robot-frame
+    heights of the points less the centre's (2; the 50 % one is the median's z); "median" the points' median less the centre
+    (3); "skew" each robot axis' standardised third moment, clipped to +-3 (3). NaN where a
+    group is not defined (axes of a round cloud, too few points).
+    Why: the segment centre -> palm offset depends on how the hand is seen (turned, curled,
+    partly hidden or with object points in the segment), which the cloud's shape shows."""
+    T = np.asarray(robot_T_left, float)
+    Tr = T[:3, :3]
+    p = np.asarray(p, float).reshape(3)
+    cov = np.asarray(cov, float).reshape(3, 3)
+    X = np.asarray(points, float).reshape(-1, 3)
+    near = X[np.sum((X - p) ** 2, axis=1) < radius * radius]
+    if len(near) < 5:
+        near = X
+    rel = (near - p) @ Tr.T                       # the points about the centre, robot frame
+    out: list[np.ndarray] = []
+    for g in groups:
+        if g == "axes":
+            R = principal_frame(cov, p / np.linalg.norm(p), min_ratio=HAND_AXES_RATIO) \
+                if axes is None else np.asarray(axes, float)
+            out.append((Tr @ R).T.ravel())
+        elif g == "sigmas":
+            out.append(np.sqrt(np.maximum(np.linalg.eigvalsh(cov), 0.0)))
+        elif g == "curl":
+            out.append(np.array([curl_shortening(cov, curl_extent)]))
+        elif g in ("height_quantiles", "median", "skew"):
+            if len(rel) < 5:
+                out.append(np.full(3, np.nan))
+            elif g == "height_quantiles":
+                out.append(np.percentile(rel[:, 2], [5.0, 95.0]))
+            elif g == "median":
+                out.append(np.median(rel, axis=0))
+            else:
+                r2 = rel * rel                   # products, not ** 3: float pow is 5x slower
+                m2 = np.maximum(np.mean(r2, axis=0), 1e-12)
+                out.append(np.clip(np.mean(r2 * rel, axis=0) / m2 ** 1.5, -3.0, 3.0))
+        else:
+            raise ValueError(f"unknown cloud descriptor {g!r} (one of "
+                             f"{', '.join(CLOUD_DESCRIPTORS)})")
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def linear_offset_model(model: dict, source: str = "hand_offset_linear"
+                        ) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Check a linear palm-offset model {"features": [group, ...], "weights": (k, 3),
+    "bias": (3,)} (`cloud_descriptors` groups, k their total size; robot frame, m) and return
+    (features, weights, bias); ValueError naming `source` and the field otherwise."""
+    if not isinstance(model, dict):
+        raise ValueError(f"{source} must be an object with features, weights, bias")
+    feats = model.get("features")
+    if not isinstance(feats, (list, tuple)) or not all(f in CLOUD_DESCRIPTORS for f in feats):
+        raise ValueError(f"{source}.features must be a list of {', '.join(CLOUD_DESCRIPTORS)}")
+    k = sum(CLOUD_DESCRIPTORS[f] for f in feats)
+    try:
+        W = np.asarray(model.get("weights"), float).reshape(k, 3)
+        b = np.asarray(model.get("bias"), float).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}.weights must be {k} x 3 and {source}.bias 3 numbers "
+                         f"(for features {list(feats)})") from None
+    if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
+        raise ValueError(f"{source}.weights and bias must be finite")
+    return list(feats), W, b
+
+
+PACKAGE_MODEL_PREFIX = "package:"
+
+
+def knn_offset_model(model: "KnnOffset | str | Path", source: str = "hand_offset_knn"
+                     ) -> "KnnOffset":
+    """A kNN palm-offset model (`offset_model.KnnOffset`) from itself, a file path or
+    "package:NAME" (a model shipped in demograsp/data, e.g. the studio hand's); ValueError
+    naming `source` and the file otherwise."""
+    from demograsp.tracking.offset_model import KnnOffset
+
+    if isinstance(model, KnnOffset):
+        return model
+    if not isinstance(model, (str, Path)):
+        raise ValueError(f"{source} must be a KnnOffset or the path of one (.npz), not "
+                         f"{type(model).__name__}")
+    text = str(model)
+    if text.startswith(PACKAGE_MODEL_PREFIX):
+        from importlib.resources import files
+
+        name = text[len(PACKAGE_MODEL_PREFIX):]
+        if not name or "/" in name or "\\" in name or name.startswith("."):
+            raise ValueError(f"{source}: {text!r} does not name a file in demograsp/data")
+        path = Path(str(files("demograsp") / "data" / name))
+    else:
+        path = Path(text)
+    try:
+        return KnnOffset.load(path)
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None
+
+
+def linear_offset_clip(model: dict, source: str = "hand_offset_linear") -> np.ndarray | None:
+    """The optional descriptor range of a linear palm-offset model (`linear_offset_model`):
+    "clip" [[lo, hi], ...] (k x 2, lo <= hi, finite) -> (k, 2) array, or None without one;
+    ValueError naming `source` otherwise. The tracker clips each descriptor into it before
+    the correction, so a cloud unlike any the model was fitted on (a hand mostly hidden
+    behind the object) is not extrapolated to."""
+    if model.get("clip") is None:
+        return None
+    k = sum(CLOUD_DESCRIPTORS[f] for f in model["features"])
+    try:
+        C = np.asarray(model["clip"], float).reshape(k, 2)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}.clip must be {k} pairs [lo, hi]") from None
+    if not (np.all(np.isfinite(C)) and np.all(C[:, 0] <= C[:, 1])):
+        raise ValueError(f"{source}.clip must be finite pairs with lo <= hi")
+    return C
+
 
 def _checked_frames(X: np.ndarray, Y: np.ndarray, features: list[str] | tuple[str, ...]
                     ) -> tuple[np.ndarray, np.ndarray, int]:
     """Descriptors X (n, d) of the `features` groups and targets Y (n, 3) as float arrays,
     rows with a non-finite value left out, and d; ValueError for mismatched shapes, unknown
     groups or a column count the groups do not have."""
-    from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
-
     X = np.asarray(X, float)
     Y = np.asarray(Y, float)
     if X.ndim != 2 or Y.shape != (len(X), 3):
@@ -176,8 +318,6 @@ class KnnOffset:
     def load(cls, path: str | Path) -> "KnnOffset":
         """Read a model written by `save`; ValueError naming the file when it is not one."""
         from scipy.spatial import cKDTree
-
-        from demograsp.tracking.stereo import CLOUD_DESCRIPTORS
 
         path = Path(path)
         try:
