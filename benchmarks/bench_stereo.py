@@ -429,6 +429,7 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
         recs += studio_recordings(root, quick, STUDIO_MORE)
     if extra:
         recs += studio_recordings(root, quick, extra, sizes=((640, 480),))
+    frames_by_size: dict = {}          # per size: (error m, confidence) of every tracked frame
     for name, path, size in recs:
         h = product_hints(size, palm_fit)
         if same_as is not None and name in same_as and h == product_hints(size) \
@@ -464,6 +465,9 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
         r["filtered_seeds"] = {k: float(np.mean([e[k] for e in seeds]))
                                for k in ("rmse_cm", "max_cm", "over_5cm")}
         out[name] = r
+        err = np.linalg.norm(tr.p_robot - truth, axis=1)
+        ok = both & np.isfinite(err)
+        frames_by_size.setdefault(size[0], []).append((err[ok], tr.confidence[ok]))
         fs = r["filtered_seeds"]
         print(f"{name:<18} {100 * r['both_tracked']:>6.1f} {r['raw']['rmse_cm']:>8.2f} "
               f"{r['raw']['max_cm']:>7.2f} {r['filtered']['rmse_cm']:>9.2f} "
@@ -492,12 +496,41 @@ def bench_product(root: Path, quick: bool, extra: list | None = None,
                                         float(np.median(v))} for o, v in by_obj.items()}
         print(f"{size} wide, median filtered RMSE by object: " + ", ".join(
             f"{o} {np.median(v):.2f} cm ({len(v)})" for o, v in sorted(by_obj.items())))
+        if size in frames_by_size:
+            e, c = (np.concatenate(v) for v in zip(*frames_by_size[size]))
+            cq = confidence_quality(e, c)
+            out[f"summary_{size}"]["confidence"] = cq
+            print(f"{size} wide, the track's confidence against its error ({cq['frames']} frames "
+                  f"both views track): " + "; ".join(
+                      f"> {k} cm: {q['frames']} frames, AUC {q['auc']:.2f}, "
+                      f"{q['in_lowest_tenth']} in the lowest-confidence tenth"
+                      for k, q in cq["over"].items()))
         pps = [out[n]["pairs_per_s_incl_decode"] for n, _p, s in recs if s[0] == size]
         out[f"summary_{size}"]["median_pairs_per_s"] = float(np.median(pps))
         print(f"{size} wide: median {np.median(pps):.1f} pairs/s including decoding, one "
               f"pair = {1000 / np.median(pps) / out['anchor_bgr2hsv_ms']:.0f}x the anchor "
               f"(BGR->HSV of a 640x480 frame, {out['anchor_bgr2hsv_ms']:.3f} ms in this run)")
     return out
+
+
+def confidence_quality(err_m: np.ndarray, confidence: np.ndarray,
+                       thresholds_cm: tuple = (3, 5)) -> dict:
+    """How well the track's own confidence points at its bad frames: for each threshold, how
+    many frames are off by more (cm), the ROC AUC of low confidence for them (0.5: no better
+    than chance; NaN when no or every frame is) and how many of them lie in the tenth of
+    the frames with the lowest confidence."""
+    from sklearn.metrics import roc_auc_score
+
+    e = np.asarray(err_m, float) * 100
+    c = np.asarray(confidence, float)
+    low = c <= np.quantile(c, 0.1) if len(c) else np.zeros(0, bool)
+    over = {}
+    for t in thresholds_cm:
+        y = e > t
+        auc = float(roc_auc_score(y, -c)) if 0 < y.sum() < len(y) else float("nan")
+        over[str(t)] = {"frames": int(y.sum()), "auc": auc,
+                        "in_lowest_tenth": int(np.sum(y & low))}
+    return {"frames": int(len(e)), "over": over}
 
 
 def compare_runs(shipped: dict, other: dict, label: str) -> dict:
