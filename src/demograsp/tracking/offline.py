@@ -18,8 +18,8 @@ import numpy as np
 from demograsp.errors import RecordingError
 from demograsp.geometry.camera import StereoCamera
 from demograsp.geometry.transforms import apply_transform
-from demograsp.tracking.filter import ParticleFilter3D, estimate_pixel_noise, \
-    estimate_point_noise, rts_smooth
+from demograsp.tracking.filter import (ParticleFilter3D, estimate_pixel_noise,
+                                        estimate_point_noise, rts_smooth)
 from demograsp.tracking.offset_model import (PACKAGE_MODEL_PREFIX, knn_offset_model,
                                               linear_offset_clip, linear_offset_model)
 from demograsp.tracking.stereo import StereoHandTracker, StereoState, static_sigma
@@ -30,7 +30,6 @@ CSV_COLUMNS = ("frame", "t", "x", "y", "z", "confidence", "lost_left", "lost_rig
                "lx", "ly", "rx", "ry")
 
 
-# --------------------------------------------------------------------------- whole recordings
 @dataclass
 class HandTrack:
     """The hand's 3D track over a recording (robot frame, metres; NaN before the hand is found).

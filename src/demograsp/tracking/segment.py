@@ -24,8 +24,6 @@ from demograsp.tracking.stereo_match import SGBM_MODE, _sgbm_disparity
 SEGMENT_SIGMAS = 4.0
 SEGMENT_POSTERIOR = 0.5
 SEGMENT_RADIUS = 0.15
-
-
 SEGMENT_ABOVE_TABLE = 0.02      # m: nearer the table top a point counts as table
 # m: voxel of the segment's 3D connectivity (`largest_component`; 0: every hand point of the
 # window). Chosen on the development seeds 30-35 (benchmarks/bench_stereo.py --segment-connect,
