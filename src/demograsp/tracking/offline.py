@@ -348,8 +348,6 @@ OCCLUSION_POWER = 4.0
 OCCLUSION_LATERAL = 0.5
 
 
-
-
 def stuck_since(centers_left: np.ndarray, centers_right: np.ndarray, first: int, last: int,
                 radius: float, max_back: int, skip: np.ndarray | None = None) -> int:
     """The first frame of the run of frames ending at `last` in which both views' tracked

@@ -125,12 +125,8 @@ def __getattr__(name: str):
 
 # how fast (m/s) the per-frame `hand_offset` vector may turn (`StereoHandTracker`)
 HAND_OFFSET_RATE = 0.075
-
-
 # farther than this (degrees) from `hand_offset_ref` the per-frame offset is not believed
 HAND_OFFSET_MAX_DEG = 45.0
-
-
 # the hand-model fit (`palm_fit`) runs every this many frames, the shift it found kept between
 # (the studio asks for 3 at 640x480: `synth.studio.PALM_FIT_HINTS`)
 PALM_FIT_EVERY = 1
