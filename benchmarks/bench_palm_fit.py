@@ -103,13 +103,15 @@ def icp(cloud: np.ndarray, Pm: np.ndarray, Nm: np.ndarray, R: np.ndarray, t: np.
 
 def capture(path: Path) -> tuple[dict, object]:
     """Track as shipped; per frame the segment cloud, its centre and the shipped offset."""
+    import demograsp.tracking.offline as O
     import demograsp.tracking.stereo as S
     from demograsp.recording import Recording
     from demograsp.synth.studio import studio_tracking_hints
 
     cur, cap = {"i": -1}, {}
+    # the filter is hooked where `track_recording` calls it: in `tracking.offline`
     frames, palm_offset, filt = Recording.frames, S.StereoHandTracker._palm_offset, \
-        S.filter_centres
+        O.filter_centres
 
     def frames_hook(self, *a, **k):
         for item in frames(self, *a, **k):
@@ -128,14 +130,16 @@ def capture(path: Path) -> tuple[dict, object]:
 
     h = studio_tracking_hints()
     Recording.frames, S.StereoHandTracker._palm_offset = frames_hook, offset_hook
-    S.filter_centres = filter_hook
+    O.filter_centres = filter_hook
     try:
         tr = S.track_recording(path, progress=False, keep_states=False,
                                palm_offset=np.asarray(h["palm_offset_left"], float),
                                palm_fit=0.0, **S.hint_tracker_kwargs(h))   # the clouds alone
     finally:
         Recording.frames, S.StereoHandTracker._palm_offset = frames, palm_offset
-        S.filter_centres = filt
+        O.filter_centres = filt
+    if "filter" not in cap:
+        raise RuntimeError("track_recording did not call tracking.offline.filter_centres")
     return cap, tr
 
 
