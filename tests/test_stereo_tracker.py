@@ -899,6 +899,37 @@ def test_hand_built_offset_is_the_palm_offset_before_the_linear_correction():
                                + T[:3, :3].T @ bias, atol=1e-12)
 
 
+def test_palm_offset_turns_at_most_its_rate_while_tracking_and_freely_after_a_restart():
+    """While tracking, the per-frame offset moves at most `hand_offset_rate` / fps from the
+    last frame's, toward this frame's own; after a restart (not tracking) it is this frame's
+    own, however far. Fresh random clouds and offsets."""
+    from demograsp.tracking.stereo import HAND_OFFSET_RATE
+
+    rng = np.random.default_rng()
+    cam = StereoCamera.ideal((320, 240), 60.0, 0.10)
+    T = _random_robot_T_left(rng)
+    fps = 25.0
+    tr = StereoHandTracker(cam, T, fps=fps, hand_offset=(-0.0376, 0.0011, 0.0123))
+    assert tr.hand_offset_rate == HAND_OFFSET_RATE
+    p = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.8, 1.2)])
+    cov = _random_cloud_cov(rng, np.array([0.03, 0.02, 0.008]))
+    own = tr._palm_offset(p, cov, tracking=False)
+    top = HAND_OFFSET_RATE / fps
+    for dist in (0.5 * top, 3.0 * top, 0.05):
+        d = rng.normal(size=3)
+        last = own + dist * d / np.linalg.norm(d)
+        tr._off_last = last
+        got = tr._palm_offset(p, cov, tracking=True)
+        step = got - last
+        assert np.linalg.norm(step) <= top * (1 + 1e-9)
+        np.testing.assert_allclose(step / np.linalg.norm(step), (own - last) / dist,
+                                   atol=1e-9)
+        if dist <= top:
+            np.testing.assert_allclose(got, own, atol=1e-12)
+        tr._off_last = last
+        np.testing.assert_allclose(tr._palm_offset(p, cov, tracking=False), own, atol=1e-12)
+
+
 def test_linear_offset_clip_bounds_the_descriptors_the_correction_sees():
     """A model with a "clip" range: the correction is that of the descriptors clipped into it
     (a cloud unlike the calibration clouds is not extrapolated to); inside the range it is

@@ -69,8 +69,9 @@ judged by the depth image, into the segment-based palm instead: every 3rd frame,
 studio asks for at 640x480 (off unless asked; numbers at `StereoHandTracker`). With the segment
 kept to its largest connected part (`largest_component`) and the learned offset correction
 fitted on calibration recordings (`synth.studio`: a kNN one, from 102 recordings, where the
-cloud is like the calibration clouds, else a linear one), the held-out 640 median is 0.77 cm
-(0.87 with the linear one alone).
+cloud is like the calibration clouds, else a linear one) and the offset allowed to turn at
+`HAND_OFFSET_RATE` (0.30 m/s), the held-out 640 median is 0.73 cm (0.77 at 0.075 m/s, 0.87 with
+the linear correction alone).
 """
 
 from __future__ import annotations
@@ -123,8 +124,14 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-# how fast (m/s) the per-frame `hand_offset` vector may turn (`StereoHandTracker`)
-HAND_OFFSET_RATE = 0.075
+# how fast (m/s) the per-frame `hand_offset` vector may turn (`StereoHandTracker`): the cloud's
+# axes can swap from one frame to the next, but the learned correction must follow the hand
+# opening and closing (development bottle50 640, frames 289-294: 5 cm more depth within 6
+# frames). Chosen on the 46 development recordings (3 filter seeds; 0.075 / 0.15 / 0.30 m/s):
+# frames > 5 cm 21.7 / 18.3 / 15.0, mean filtered RMSE 0.920 / 0.891 / 0.878 cm (bottles 50-59
+# 1.151 / 1.068 / 1.033), filtered above raw on 3 / 2 / 0 recordings. 0.075 dated from before
+# the learned corrections.
+HAND_OFFSET_RATE = 0.30
 # farther than this (degrees) from `hand_offset_ref` the per-frame offset is not believed
 HAND_OFFSET_MAX_DEG = 45.0
 # the hand-model fit (`palm_fit`) runs every this many frames, the shift it found kept between
