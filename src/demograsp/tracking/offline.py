@@ -730,8 +730,6 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
     in the mean with the segment-based palm (`StereoHandTracker` `palm_fit`, `handfit`);
     `palm_fit_every` (whole number >= 1, default `PALM_FIT_EVERY`): fit every this many
     frames, keeping the fit's shift in between."""
-    from demograsp.errors import RecordingError
-
     h = (meta or {}).get("tracking") or {}
     if not isinstance(h, dict):
         raise RecordingError("field 'tracking' must be an object", source)
@@ -814,14 +812,12 @@ def tracking_hints(meta: dict, source: str | Path = "recording.json") -> dict:
 
 def _truth_ellipses(rec) -> tuple[list, list, np.ndarray]:
     """Per-frame (centre, cov) of the true hand masks of a studio recording, both views."""
-    from demograsp.errors import RecordingError as _RE
-
     f = rec.truth().frames
     need = [f"{v}_{k}" for v in "lr" for k in ("mx", "my", "cov_xx", "cov_xy", "cov_yy")]
     missing = [k for k in need if k not in f]
     if missing:
-        raise _RE(f"truth/frames.csv lacks {', '.join(missing)} (needed by init='truth')",
-                  rec.path)
+        raise RecordingError(f"truth/frames.csv lacks {', '.join(missing)} (needed by "
+                             "init='truth')", rec.path)
     out = []
     for v in "lr":
         c = np.c_[f[f"{v}_mx"], f[f"{v}_my"]].astype(float)

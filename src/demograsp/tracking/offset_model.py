@@ -115,13 +115,11 @@ def linear_offset_model(model: dict, source: str = "hand_offset_linear"
 PACKAGE_MODEL_PREFIX = "package:"
 
 
-def knn_offset_model(model: "KnnOffset | str | Path", source: str = "hand_offset_knn"
-                     ) -> "KnnOffset":
+def knn_offset_model(model: KnnOffset | str | Path, source: str = "hand_offset_knn"
+                     ) -> KnnOffset:
     """A kNN palm-offset model (`offset_model.KnnOffset`) from itself, a file path or
     "package:NAME" (a model shipped in demograsp/data, e.g. the studio hand's); ValueError
     naming `source` and the file otherwise."""
-    from demograsp.tracking.offset_model import KnnOffset
-
     if isinstance(model, KnnOffset):
         return model
     if not isinstance(model, (str, Path)):

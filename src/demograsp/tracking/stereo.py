@@ -79,7 +79,6 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -88,7 +87,7 @@ from demograsp.geometry.transforms import apply_transform
 from demograsp.tracking.emshift import EMShiftTracker, TrackState
 from demograsp.tracking.filter import ParticleFilter3D, estimate_pixel_noise
 from demograsp.tracking.offset_model import (CLOUD_DESCRIPTORS, HAND_AXES_RATIO,  # noqa: F401
-                                              PACKAGE_MODEL_PREFIX, cloud_descriptors,
+                                              PACKAGE_MODEL_PREFIX, KnnOffset, cloud_descriptors,
                                               curl_shortening, knn_offset_model,
                                               linear_offset_clip, linear_offset_model)
 from demograsp.tracking.segment import (SEGMENT_ABOVE_TABLE, SEGMENT_CONNECT,  # noqa: F401
@@ -102,9 +101,6 @@ from demograsp.tracking.stereo_match import (SGBM_MODE, epipolar_box,  # noqa: F
                                               epipolar_distance, fundamental_matrix,
                                               is_rectified, match_region, match_right,
                                               region_disparity)
-
-if TYPE_CHECKING:
-    from demograsp.tracking.offset_model import KnnOffset
 
 # the whole-recording part lives in `tracking.offline`; these names stay importable from here
 _OFFLINE = ("CSV_COLUMNS", "HandTrack", "OCCLUSION_LATERAL", "OCCLUSION_POWER",
@@ -556,7 +552,7 @@ class StereoHandTracker:
                  hand_offset_ref: tuple | np.ndarray | None = None,
                  hand_curl_up: float = 0.0, hand_curl_extent: float = 0.045,
                  hand_offset_linear: dict | None = None,
-                 hand_offset_knn: "KnnOffset | str | Path | None" = None, rescue: bool = True,
+                 hand_offset_knn: KnnOffset | str | Path | None = None, rescue: bool = True,
                  rescue_ratio: float = 0.85, rescue_sigmas: float = 1.5,
                  last_gate: bool = True, depth_model: bool = False,
                  depth_model_table: float = 0.0, pair_disparity_tol: float = 12.0,
