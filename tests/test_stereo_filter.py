@@ -376,7 +376,44 @@ def test_occlusion_depth_scale_flags_a_shrunk_segment():
     assert np.all(f[:120] == 1.0) and np.all(f[135:] == 1.0)
     q = n[120:123] / np.median(n[70:120])
     assert np.allclose(f[120:123], (0.6 / q) ** 4, rtol=0.15)
-    assert np.all(f[123:130] > 10.0)      # the run itself enters the median only slowly
+    assert np.all(f[123:130] > 10.0)      # the flagged run does not enter the reference
+
+
+def test_occlusion_reference_holds_through_a_long_occlusion():
+    """A long run of shrunk counts (the hand behind a bottle for 80 frames, counts drifting
+    between 0.1 and 0.5 of the level) stays flagged to its end with the reference taken from
+    unflagged frames, where the trailing median took the run in and let its second half
+    through; after the run the counts at their level give 1 again; a run longer than `span`
+    frames becomes the new level after `span` frames; a mild drop (above `admit`) is followed
+    within `window` frames. Fresh random counts each run."""
+    rng = np.random.default_rng()
+    level = rng.uniform(300, 1200)
+    n = np.round(level * rng.uniform(0.9, 1.1, 400))
+    n[150:230] = np.round(level * rng.uniform(0.1, 0.45, 80))
+    valid = np.ones(400, bool)
+    valid[rng.choice(400, 20, replace=False)] = False      # a few frames without a pair
+    f = occlusion_depth_scale(n, valid, window=50, span=150)
+    run = np.arange(150, 230)[valid[150:230]]
+    assert np.all(f[run] > 1.0)
+    assert np.all(f[230:] == 1.0) and np.all(f[:150] == 1.0)
+    assert np.all(f[~valid] == 1.0)
+    old = occlusion_depth_scale(n, valid, window=50, reference="trailing")
+    assert np.any(old[run] == 1.0)
+    m = n.copy()
+    m[150:] = np.round(level * rng.uniform(0.2, 0.3, 250))  # the level itself changes
+    g = occlusion_depth_scale(m, np.ones(400, bool), window=50, span=150)
+    assert np.all(g[150:290] > 1.0)
+    assert np.all(g[300:] == 1.0)
+    # a real change to 0.55 of the level (the hand turning): flagged at first, then followed,
+    # since such counts still enter the reference; with admit = ratio they stay flagged
+    k = n.copy()
+    k[150:] = np.round(level * rng.uniform(0.53, 0.57, 250))
+    h = occlusion_depth_scale(k, np.ones(400, bool), window=50, span=150, admit=0.5)
+    assert np.all(h[150:155] > 1.0) and np.all(h[200:] == 1.0)
+    strict = occlusion_depth_scale(k, np.ones(400, bool), window=50, span=150, admit=0.6)
+    assert np.all(strict[150:290] > 1.0)
+    with pytest.raises(ValueError, match="reference"):
+        occlusion_depth_scale(n, valid, reference="mean")
 
 
 def _moved_by_jump(cam: StereoCamera, p: np.ndarray, q: np.ndarray, C: np.ndarray,

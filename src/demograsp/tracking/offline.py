@@ -56,6 +56,8 @@ class HandTrack:
     #                                           the projected 3D hand centre; else = lx, ly)
     depth_scale: np.ndarray | None = None     # (N,) the filter's depth-variance factor
     #                                           (`occlusion_depth_scale`; None: all 1)
+    dense_points: np.ndarray | None = None    # (N,) dense points behind the hand point
+    #                                           (0: no dense pair; None: not measured)
     states_left: list = field(default_factory=list)
     states_right: list = field(default_factory=list)
     raw: bool = False
@@ -346,6 +348,10 @@ OCCLUSION_POWER = 4.0
 # 36.8 -> 29.8 (0.75: 29.5, 1: whole covariance only, 34.2), median 1.302 -> 1.305 cm; seeds
 # 30-35 at 640 0.946 -> 0.949 cm (3 filter seeds)
 OCCLUSION_LATERAL = 0.5
+# how far back (frames) the occlusion reference reaches (`occlusion_depth_scale`)
+OCCLUSION_SPAN = 150
+# counts at least this fraction of the reference enter it (`occlusion_depth_scale`)
+OCCLUSION_ADMIT = 0.5
 
 
 def stuck_since(centers_left: np.ndarray, centers_right: np.ndarray, first: int, last: int,
@@ -378,27 +384,66 @@ def stuck_since(centers_left: np.ndarray, centers_right: np.ndarray, first: int,
 
 
 def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = OCCLUSION_RATIO,
-                          power: float = OCCLUSION_POWER, window: int = 50) -> np.ndarray:
+                          power: float = OCCLUSION_POWER, window: int = 50,
+                          span: int = OCCLUSION_SPAN, admit: float = OCCLUSION_ADMIT,
+                          reference: str = "unflagged", min_count: int = 5) -> np.ndarray:
     """Per-frame factor (>= 1) on the measurement's depth variance from the dense point count.
 
     `points` (T,): how many dense points each frame's hand point came from (0 = none);
     `valid` (T,) the frames where both views track. A frame whose count q falls below `ratio`
-    times the median of the last `window` valid frames' counts gets (ratio / q)^`power`
-    (q as that fraction), else 1. Why (studio bottle recordings, per frame): while the hand
-    reaches behind the bottle its segment shrinks (840 -> 124 points on bottle3 640) and
-    the visible part's 3D centre is off by 4-8 cm, mostly along the viewing ray, while the
-    2D centres are only a few px off; so the filter keeps the views' rays there and takes
-    the depth from its motion model. A measurement weight by point count for all three axes
-    had not helped (pixel noise model: bottle3 640 1.97 -> 1.94, book13 320 1.22 -> 1.30)."""
+    times its reference count gets (ratio / q)^`power` (q as that fraction), else 1. Why
+    (studio bottle recordings, per frame): while the hand reaches behind the bottle its
+    segment shrinks (840 -> 124 points on bottle3 640) and the visible part's 3D centre is off
+    by 4-8 cm, mostly along the viewing ray, while the 2D centres are only a few px off; so
+    the filter keeps the views' rays there and takes the depth from its motion model. A
+    measurement weight by point count for all three axes had not helped (pixel noise model:
+    bottle3 640 1.97 -> 1.94, book13 320 1.22 -> 1.30).
+
+    The reference (`reference="unflagged"`, shipped) is the median count of the last `window`
+    valid frames, among the `span` frames before, whose own q was at least `admit` (fewer
+    than `min_count` such frames: no reference, factor 1). The median of the last `window`
+    valid frames whatever their count (`reference="trailing"`, before) took a long
+    occlusion's shrunk counts in and stopped flagging it half-way: studio bottle52 640, hand
+    behind the bottle in frames 257-305 (1000 -> 75-600 points), frames 274-305 (raw 4-8 cm
+    off) got factor 1. Frames between `admit` and `ratio` still enter, so a slow real change
+    of the segment (the hand turning, moving away) is followed: with `admit` = `ratio`
+    bottle32 320 frames 80-105 (counts 600-670 after 900+, raw 0.2-2 cm) were flagged and
+    its RMSE rose. Development recordings (46: seeds 30-35 box / bottle / book at both sizes,
+    bottles 50-59 at 640), frames > 5 cm, filter seeds 0-2 / 3-5: trailing 15.0 / 13.7,
+    admit 0.5 (shipped) 11.7 / 13.0, admit 0.6 12.3 / 11.7, 0.4 16.7 / -; median RMSE
+    seeds 30-35 at 640 0.666 -> 0.666 cm, at 320 0.930 -> 0.916 cm, bottles 50-59 mean 1.033
+    -> 1.033 cm; recordings better / worse by > 0.02 cm 1 / 0 and 3 / 1 (admit 0.6: 0 / 2,
+    1 / 2; `span` 75 / 300 with admit 0.6: 15.0 / 12.3). Held out once (`bench_stereo.py
+    --more-seeds 20-25`, 36 recordings): at 320 frames > 5 cm 6.3 -> 4.3 (bottle3 1.40 ->
+    1.25 cm), at 640 unchanged (0.7; median 0.732 cm; box25 0.456 -> 0.484 the one worse). A
+    long real change (the level itself dropping by half) is followed after `span` frames."""
     n = np.asarray(points, float)
     ok = np.asarray(valid, bool) & (n > 0)
-    ref = _trailing_median(n, ok, window)
-    q = np.full(len(n), np.inf)
-    use = ok & np.isfinite(ref)
-    q[use] = n[use] / ref[use]
     out = np.ones(len(n))
-    low = q < ratio
-    out[low] = (ratio / q[low]) ** power
+    if reference == "trailing":
+        ref = _trailing_median(n, ok, window, min_count)
+        q = np.full(len(n), np.inf)
+        use = ok & np.isfinite(ref)
+        q[use] = n[use] / ref[use]
+        low = q < ratio
+        out[low] = (ratio / q[low]) ** power
+        return out
+    if reference != "unflagged":
+        raise ValueError(f"occlusion_depth_scale: reference must be 'unflagged' or 'trailing', "
+                         f"got {reference!r}")
+    kept: deque = deque()                  # admitted valid frames, oldest first
+    for i in np.flatnonzero(ok):           # per frame (the reference depends on the flags)
+        while kept and kept[0] < i - span:
+            kept.popleft()
+        if len(kept) >= min_count:
+            q = n[i] / np.median(n[list(kept)])
+            if q < ratio:
+                out[i] = (ratio / q) ** power
+                if q < admit:
+                    continue
+        kept.append(i)
+        if len(kept) > window:
+            kept.popleft()
     return out
 
 
@@ -646,7 +691,7 @@ def track_recording(path: str | Path, features: str = "color+texture", raw: bool
                      confidence=conf, lost_left=lost_l, lost_right=lost_r, centers_left=cl,
                      centers_right=cr, scores_left=sl, scores_right=sr, p_raw_robot=Praw,
                      right_measured=mr, left_measured=ml, dense_cov=dc, match_score=ms,
-                     depth_scale=dscale,
+                     depth_scale=dscale, dense_points=dense_n,
                      states_left=states_l if keep_states else [],
                      states_right=states_r if keep_states else [], raw=raw)
 

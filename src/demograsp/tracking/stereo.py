@@ -103,11 +103,11 @@ from demograsp.tracking.stereo_match import (SGBM_MODE, epipolar_box,  # noqa: F
                                               region_disparity)
 
 # the whole-recording part lives in `tracking.offline`; these names stay importable from here
-_OFFLINE = ("CSV_COLUMNS", "HandTrack", "OCCLUSION_LATERAL", "OCCLUSION_POWER",
-            "OCCLUSION_RATIO", "OFFLINE_PARTICLES", "carry_pair_offset", "estimate_offset",
-            "filter_centres", "has_segment_cloud", "hint_tracker_kwargs",
-            "occlusion_depth_scale", "relative_scores", "stuck_since", "track_recording",
-            "tracking_hints", "_track_back", "_truth_ellipses")
+_OFFLINE = ("CSV_COLUMNS", "HandTrack", "OCCLUSION_ADMIT", "OCCLUSION_LATERAL",
+            "OCCLUSION_POWER", "OCCLUSION_RATIO", "OCCLUSION_SPAN", "OFFLINE_PARTICLES",
+            "carry_pair_offset", "estimate_offset", "filter_centres", "has_segment_cloud",
+            "hint_tracker_kwargs", "occlusion_depth_scale", "relative_scores", "stuck_since",
+            "track_recording", "tracking_hints", "_track_back", "_truth_ellipses")
 
 
 def __getattr__(name: str):
@@ -428,8 +428,9 @@ class StereoHandTracker:
     put the demo box / book above raw. Now the filter uses the pairs' measured 3D noise
     (`filter_centres` `measurement_noise`), takes the left view alone where a dense
     recording gives a centroid pair, and takes the depth from its motion model where the
-    dense segment has shrunk (`occlusion_depth_scale`: below 0.6 of its running median,
-    variance along the ray x (0.6 / q)^4; ratio / power 0.6/4, 0.7/4, 0.6/8 -> calibration
+    dense segment has shrunk (`occlusion_depth_scale`: below 0.6 of the median of recent
+    frames not much shrunk themselves; a running median when this was measured), variance
+    along the ray x (0.6 / q)^4; ratio / power 0.6/4, 0.7/4, 0.6/8 -> calibration
     mean 1.335 / 1.342 / 1.335 cm, 4 filter seeds, without it 1.365). Filtered RMSE / worst
     / frames > 5 cm (raw RMSE), filter seeds 0-7, each recording tracked end to end, HEAD ->
     now: 640 held-out box1 1.11/2.3/0 -> 1.11/2.3/0 (1.12), book4 0.71/1.7/0 -> 0.65/1.4/0
