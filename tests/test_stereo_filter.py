@@ -382,7 +382,7 @@ def test_occlusion_depth_scale_flags_a_shrunk_segment():
 def test_occlusion_reference_holds_through_a_long_occlusion():
     """A long run of shrunk counts (the hand behind a bottle for 80 frames, counts drifting
     between 0.1 and 0.5 of the level) stays flagged to its end with the reference taken from
-    unflagged frames, where the trailing median took the run in and let its second half
+    admitted frames, where the trailing median took the run in and let its second half
     through; after the run the counts at their level give 1 again; a run longer than `span`
     frames becomes the new level after `span` frames; a mild drop (above `admit`) is followed
     within `window` frames. Fresh random counts each run."""
@@ -414,6 +414,8 @@ def test_occlusion_reference_holds_through_a_long_occlusion():
     assert np.all(strict[150:290] > 1.0)
     with pytest.raises(ValueError, match="reference"):
         occlusion_depth_scale(n, valid, reference="mean")
+    with pytest.raises(ValueError, match="span"):
+        occlusion_depth_scale(n, valid, span=0)
 
 
 def _moved_by_jump(cam: StereoCamera, p: np.ndarray, q: np.ndarray, C: np.ndarray,

@@ -386,7 +386,7 @@ def stuck_since(centers_left: np.ndarray, centers_right: np.ndarray, first: int,
 def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = OCCLUSION_RATIO,
                           power: float = OCCLUSION_POWER, window: int = 50,
                           span: int = OCCLUSION_SPAN, admit: float = OCCLUSION_ADMIT,
-                          reference: str = "unflagged", min_count: int = 5) -> np.ndarray:
+                          reference: str = "admitted", min_count: int = 5) -> np.ndarray:
     """Per-frame factor (>= 1) on the measurement's depth variance from the dense point count.
 
     `points` (T,): how many dense points each frame's hand point came from (0 = none);
@@ -399,7 +399,7 @@ def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = 
     measurement weight by point count for all three axes had not helped (pixel noise model:
     bottle3 640 1.97 -> 1.94, book13 320 1.22 -> 1.30).
 
-    The reference (`reference="unflagged"`, shipped) is the median count of the last `window`
+    The reference (`reference="admitted"`, shipped) is the median count of the last `window`
     valid frames, among the `span` frames before, whose own q was at least `admit` (fewer
     than `min_count` such frames: no reference, factor 1). The median of the last `window`
     valid frames whatever their count (`reference="trailing"`, before) took a long
@@ -407,7 +407,7 @@ def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = 
     behind the bottle in frames 257-305 (1000 -> 75-600 points), frames 274-305 (raw 4-8 cm
     off) got factor 1. Frames between `admit` and `ratio` still enter, so a slow real change
     of the segment (the hand turning, moving away) is followed: with `admit` = `ratio`
-    bottle32 320 frames 80-105 (counts 600-670 after 900+, raw 0.2-2 cm) were flagged and
+    bottle32 320 frames 80-105 (counts 600-670 after 1200, raw 0.2-2 cm) were flagged and
     its RMSE rose. Development recordings (46: seeds 30-35 box / bottle / book at both sizes,
     bottles 50-59 at 640), frames > 5 cm, filter seeds 0-2 / 3-5: trailing 15.0 / 13.7,
     admit 0.5 (shipped) 11.7 / 13.0, admit 0.6 12.3 / 11.7, 0.4 16.7 / -; median RMSE
@@ -428,9 +428,12 @@ def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = 
         low = q < ratio
         out[low] = (ratio / q[low]) ** power
         return out
-    if reference != "unflagged":
-        raise ValueError(f"occlusion_depth_scale: reference must be 'unflagged' or 'trailing', "
+    if reference != "admitted":
+        raise ValueError(f"occlusion_depth_scale: reference must be 'admitted' or 'trailing', "
                          f"got {reference!r}")
+    if not (int(window) >= 1 and int(span) >= 1):
+        raise ValueError(f"occlusion_depth_scale: window and span must be >= 1 frame, got "
+                         f"{window!r} and {span!r}")
     kept: deque = deque()                  # admitted valid frames, oldest first
     for i in np.flatnonzero(ok):           # per frame (the reference depends on the flags)
         while kept and kept[0] < i - span:
