@@ -402,13 +402,13 @@ def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = 
     The reference (`reference="admitted"`, shipped) is the median count of the last `window`
     valid frames, among the `span` frames before, whose own q was at least `admit` (fewer
     than `min_count` such frames: no reference, factor 1). The median of the last `window`
-    valid frames whatever their count (`reference="trailing"`, before) took a long
-    occlusion's shrunk counts in and stopped flagging it half-way: studio bottle52 640, hand
-    behind the bottle in frames 257-305 (1000 -> 75-600 points), frames 274-305 (raw 4-8 cm
-    off) got factor 1. Frames between `admit` and `ratio` still enter, so a slow real change
-    of the segment (the hand turning, moving away) is followed: with `admit` = `ratio`
-    bottle32 320 frames 80-105 (counts 600-670 after 1200, raw 0.2-2 cm) were flagged and
-    its RMSE rose. Development recordings (46: seeds 30-35 box / bottle / book at both sizes,
+    valid frames whatever their count (`reference="trailing"`, before: admit 0, span =
+    `window`) took a long occlusion's shrunk counts in and stopped flagging it half-way:
+    studio bottle52 640, hand behind the bottle in frames 257-305 (1000 -> 75-600 points),
+    frames 274-305 (raw 4-8 cm off) got factor 1. Frames between `admit` and `ratio` still
+    enter, so a slow real change of the segment (the hand turning, moving away) is followed:
+    with `admit` = `ratio` bottle32 320 frames 80-105 (counts 600-670 after 1200, raw
+    0.2-2 cm) were flagged and its RMSE rose. Development recordings (46: seeds 30-35 box / bottle / book at both sizes,
     bottles 50-59 at 640), frames > 5 cm, filter seeds 0-2 / 3-5: trailing 15.0 / 13.7,
     admit 0.5 (shipped) 11.7 / 13.0, admit 0.6 12.3 / 11.7, 0.4 16.7 / -; median RMSE
     seeds 30-35 at 640 0.666 -> 0.666 cm, at 320 0.930 -> 0.916 cm, bottles 50-59 mean 1.033
@@ -417,23 +417,17 @@ def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = 
     --more-seeds 20-25`, 36 recordings): at 320 frames > 5 cm 6.3 -> 4.3 (bottle3 1.40 ->
     1.25 cm), at 640 unchanged (0.7; median 0.732 cm; box25 0.456 -> 0.484 the one worse). A
     long real change (the level itself dropping by half) is followed after `span` frames."""
-    n = np.asarray(points, float)
-    ok = np.asarray(valid, bool) & (n > 0)
-    out = np.ones(len(n))
-    if reference == "trailing":
-        ref = _trailing_median(n, ok, window, min_count)
-        q = np.full(len(n), np.inf)
-        use = ok & np.isfinite(ref)
-        q[use] = n[use] / ref[use]
-        low = q < ratio
-        out[low] = (ratio / q[low]) ** power
-        return out
-    if reference != "admitted":
+    if reference == "trailing":            # every frame admitted, reaching `window` back
+        admit, span = 0.0, window
+    elif reference != "admitted":
         raise ValueError(f"occlusion_depth_scale: reference must be 'admitted' or 'trailing', "
                          f"got {reference!r}")
     if not (int(window) >= 1 and int(span) >= 1):
         raise ValueError(f"occlusion_depth_scale: window and span must be >= 1 frame, got "
                          f"{window!r} and {span!r}")
+    n = np.asarray(points, float)
+    ok = np.asarray(valid, bool) & (n > 0)
+    out = np.ones(len(n))
     kept: deque = deque()                  # admitted valid frames, oldest first
     for i in np.flatnonzero(ok):           # per frame (the reference depends on the flags)
         while kept and kept[0] < i - span:
