@@ -356,9 +356,10 @@ def test_relative_scores_see_drops_not_levels(seed):
     sc[100:110] = 0.0
     rel = relative_scores(sc, valid, 50)
     assert np.all(rel <= 1.0)
-    assert np.all(rel[60:100] > 0.97)
+    # the noise (0.005) is up to 1 % of the level: 5 sigma below 1 at the lowest level
+    assert np.all(rel[60:100] > 0.95)
     assert np.allclose(rel[150:155], 0.7, atol=0.03)
-    assert np.all(rel[156:200] > 0.97)                     # the drop is not the new level
+    assert np.all(rel[156:200] > 0.95)                     # the drop is not the new level
 
 
 def test_occlusion_depth_scale_flags_a_shrunk_segment():
