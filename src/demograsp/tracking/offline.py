@@ -407,16 +407,17 @@ def occlusion_depth_scale(points: np.ndarray, valid: np.ndarray, ratio: float = 
     studio bottle52 640, hand behind the bottle in frames 257-305 (1000 -> 75-600 points),
     frames 274-305 (raw 4-8 cm off) got factor 1. Frames between `admit` and `ratio` still
     enter, so a slow real change of the segment (the hand turning, moving away) is followed:
-    with `admit` = `ratio` bottle32 320 frames 80-105 (counts 600-670 after 1200, raw
-    0.2-2 cm) were flagged and its RMSE rose. Development recordings (46: seeds 30-35 box /
-    bottle / book at both sizes, bottles 50-59 at 640), frames > 5 cm, filter seeds 0-2 / 3-5: trailing 15.0 / 13.7,
-    admit 0.5 (shipped) 11.7 / 13.0, admit 0.6 12.3 / 11.7, 0.4 16.7 / -; median RMSE
-    seeds 30-35 at 640 0.666 -> 0.666 cm, at 320 0.930 -> 0.916 cm, bottles 50-59 mean 1.033
-    -> 1.033 cm; recordings better / worse by > 0.02 cm 1 / 0 and 3 / 1 (admit 0.6: 0 / 2,
-    1 / 2; `span` 75 / 300 with admit 0.6: 15.0 / 12.3). Held out once (`bench_stereo.py
-    --more-seeds 20-25`, 36 recordings): at 320 frames > 5 cm 6.3 -> 4.3 (bottle3 1.40 ->
-    1.25 cm), at 640 unchanged (0.7; median 0.732 cm; box25 0.456 -> 0.484 the one worse). A
-    long real change (the level itself dropping by half) is followed after `span` frames."""
+    with `admit` = `ratio` bottle32 320 frames 80-105 (counts 600-670 after 1200, raw 0.2-2
+    cm) were flagged and its RMSE rose. Development recordings (46: seeds 30-35 box / bottle
+    / book at both sizes, bottles 50-59 at 640), frames > 5 cm, filter seeds 0-2 / 3-5:
+    trailing 15.0 / 13.7, admit 0.5 (shipped) 11.7 / 13.0, admit 0.6 12.3 / 11.7, 0.4 16.7 /
+    -; median RMSE seeds 30-35 at 640 0.666 -> 0.666 cm, at 320 0.930 -> 0.916 cm, bottles
+    50-59 mean 1.033 -> 1.033 cm; recordings better / worse by > 0.02 cm 1 / 0 and 3 / 1
+    (admit 0.6: 0 / 2, 1 / 2; `span` 75 / 300 with admit 0.6: 15.0 / 12.3). Held out once
+    (`bench_stereo.py --more-seeds 20-25`, 36 recordings): at 320 frames > 5 cm 6.3 -> 4.3
+    (bottle3 1.40 -> 1.25 cm), at 640 unchanged (0.7; median 0.732 cm; box25 0.456 -> 0.484
+    the one worse). A long real change (the level itself dropping by half) is followed after
+    `span` frames."""
     if reference == "trailing":            # every frame admitted, reaching `window` back
         admit, span = 0.0, window
     elif reference != "admitted":
